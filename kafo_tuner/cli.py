@@ -1,0 +1,108 @@
+"""Command line: ``kafo-tuner model|predict|sweep|serve``.
+
+Bad input ends with a one-paragraph message and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable, Sequence
+
+from pydantic import ValidationError
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+
+
+def _add_subject_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("subject")
+    g.add_argument("--mass", type=float, required=True, help="body mass without devices, kg")
+    g.add_argument("--height", type=float, required=True, help="standing height, m")
+    g.add_argument("--sex", choices=("male", "female"), required=True, help="selects the segment table")
+    g.add_argument("--hip-capacity", type=float, default=0.8,
+                   help="fraction of hip capacity used in the reference walk (0-1], default 0.8")
+    d = p.add_argument_group("device")
+    d.add_argument("--motor-limit", type=float, default=None, help="knee motor peak torque, N m (default 34)")
+    d.add_argument("--crutch-length", type=float, default=None, help="crutch handle-to-tip length, m")
+
+
+def subject_and_device(args: argparse.Namespace):
+    """Validated ``Subject`` and ``Device`` from parsed arguments (raises pydantic's ValidationError)."""
+    from .subject import Device, Subject
+
+    subject = Subject(mass_kg=args.mass, height_m=args.height, sex=args.sex, hip_capacity=args.hip_capacity)
+    overrides = {}
+    if args.motor_limit is not None:
+        overrides["knee_motor_peak_torque_nm"] = args.motor_limit
+    if args.crutch_length is not None:
+        overrides["crutch_length_m"] = args.crutch_length
+    return subject, Device(**overrides)
+
+
+def format_validation_error(err: ValidationError) -> str:
+    """One line per bad field: 'field: reason (got value)'."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "input"
+        lines.append(f"  {loc}: {e['msg']} (got {e.get('input')!r})")
+    return "invalid input:\n" + "\n".join(lines)
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    """Build the subject's model, print its summary, optionally write the .osim."""
+    from .model import build_model
+
+    subject, device = subject_and_device(args)
+    model = build_model(subject, device)
+    print(model.summary())
+    if args.osim:
+        model.write_osim(args.osim)
+        print(f"wrote {args.osim}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="kafo-tuner", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("model", help="build the subject-scaled model, print a summary, export .osim")
+    _add_subject_args(p)
+    p.add_argument("--osim", default=None, help="write the model as an OpenSim .osim file")
+    p.set_defaults(func=cmd_model)
+    for register in _extra_commands():
+        register(sub)
+    return parser
+
+
+def _extra_commands() -> list[Callable]:
+    """Sub-commands defined in other modules (prediction, sweep, server), if present."""
+    out = []
+    for mod_name in ("kafo_tuner.cli_predict", "kafo_tuner.cli_sweep", "kafo_tuner.cli_serve"):
+        try:
+            mod = __import__(mod_name, fromlist=["register"])
+        except ModuleNotFoundError as exc:
+            if exc.name != mod_name:
+                raise
+            continue
+        out.append(mod.register)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValidationError as err:
+        print(f"kafo-tuner {args.command}: {format_validation_error(err)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (ValueError, FileNotFoundError) as err:
+        print(f"kafo-tuner {args.command}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"kafo-tuner {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
