@@ -1,7 +1,10 @@
 """kafo-tuner: predict crutch-assisted walking with an active KAFO and choose its knee setting."""
 
+from .knee import KneeTrajectory
 from .model import CrutchModel, build_model
+from .predict import predict
+from .prediction import Prediction
 from .subject import Device, Subject
 
-__all__ = ["CrutchModel", "Device", "Subject", "build_model"]
+__all__ = ["CrutchModel", "Device", "KneeTrajectory", "Prediction", "Subject", "build_model", "predict"]
 __version__ = "0.1.0"

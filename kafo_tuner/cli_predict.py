@@ -1,0 +1,72 @@
+"""``kafo-tuner predict``: one prediction with solver progress; writes .mot, .sto, JSON and an HTML page."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .cli import EXIT_FAILED, _add_subject_args, subject_and_device
+
+
+def register(sub) -> None:
+    p = sub.add_parser("predict", help="predict the gait for one knee setting (locked knee without --ka)")
+    _add_subject_args(p)
+    k = p.add_argument_group("knee trajectory (omit --ka for a locked knee)")
+    k.add_argument("--ka", type=float, default=None, help="maximum knee flexion, degrees")
+    k.add_argument("--ks", type=float, default=None, help="peak displacement (default: device default)")
+    k.add_argument("--kw", type=float, default=None, help="peak width (default: device default)")
+    k.add_argument("--tc", type=float, default=None, help="flexion-extension duration, s")
+    p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern name")
+    p.add_argument("--mesh", default="default", choices=("coarse", "default", "fine"), help="collocation mesh")
+    p.add_argument("--out", default="results", help="output directory")
+    p.set_defaults(func=cmd_predict)
+
+
+def knee_from_args(args: argparse.Namespace):
+    """KneeTrajectory from --ka/--ks/--kw/--tc (None when --ka is not given)."""
+    from .knee import KneeTrajectory
+
+    if args.ka is None:
+        if any(v is not None for v in (args.ks, args.kw, args.tc)):
+            raise ValueError("--ks/--kw/--tc need --ka (omit all four for a locked knee)")
+        return None
+    fields = {"k_a": args.ka, "k_s": args.ks, "k_w": args.kw, "t_c": args.tc}
+    return KneeTrajectory(**{k: v for k, v in fields.items() if v is not None})
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from .patterns import load_pattern
+    from .predict import predict
+    from .report import write_report
+
+    subject, device = subject_and_device(args)
+    knee = knee_from_args(args)
+    load_pattern(args.pattern)  # unknown pattern -> ValueError -> exit 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def progress(it: int, info: dict) -> None:
+        if it % 10 == 0:
+            print(f"  iteration {it:4d}  objective {info['objective']:.4g}", file=sys.stderr, flush=True)
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} on the {args.mesh} mesh ...")
+    pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log)
+    stem = "locked" if knee is None else f"ka{knee.k_a:g}"
+    pred.write_mot(out / f"{stem}_kinematics.mot")
+    pred.write_sto(out / f"{stem}_ground_reactions.sto")
+    pred.write_json(out / f"{stem}.json")
+    (out / f"{stem}_summary.json").write_text(json.dumps(pred.summary(), indent=2))
+    write_report(pred, out / f"{stem}.html")
+    summary = pred.summary()
+    print(json.dumps({k: summary[k] for k in ("usable", "status", "iterations", "solve_time_s", "measures",
+                                             "knee_peak_torque_nm", "infeasible_reason")}, indent=2))
+    print(f"wrote {out}/{stem}_kinematics.mot, {stem}_ground_reactions.sto, {stem}.json, {stem}.html", file=sys.stderr)
+    if not pred.usable:
+        print(f"prediction is not usable: {pred.infeasible_reason or pred.status}; check={pred.check}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0

@@ -1,0 +1,591 @@
+"""The crutch-orthosis optimal control problem: direct collocation with implicit dynamics.
+
+States q, qd, qdd (free coordinates) and joint torques tau; controls jerk, tau rate and the
+ground reactions of every contact (per foot a force and a moment about the foot midpoint, per
+crutch a force). Trapezoidal collocation on a multi-segment mesh: one duration variable per
+segment, so relative phase durations are free while the contact schedule stays on fixed nodes.
+
+The knees are not free: in stance and after the knee cycle they are locked at 0, during the knee
+cycle they follow theta(t). Their q, qd, qdd are therefore known numbers at every node (the
+knee cycle segment has the fixed duration t_c), and only their torques are unknown.
+
+This module builds the problem (``CrutchOCP``); ``solve.py`` runs IPOPT on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .contact import crutch_tip_force_function, foot_unit_force_function
+from .knee import KneeTrajectory
+from .model import CrutchModel, point_wrench
+from .patterns import CONTACTS, CrutchPattern
+
+FORMULATION_VERSION = "1"
+
+KNEES = ("knee_angle_r", "knee_angle_l")
+HIP_FLEXION = ("hip_flexion_r", "hip_flexion_l")
+HIPS = ("hip_flexion_r", "hip_adduction_r", "hip_rotation_r", "hip_flexion_l", "hip_adduction_l", "hip_rotation_l")
+LUMBAR = ("lumbar_extension", "lumbar_bending", "lumbar_rotation")
+
+COST_TERMS = ("angular_momentum", "lumbar_power", "joint_power", "knee_torque",
+              "jerk", "torque_change", "track_torques", "track_upper_limbs", "track_all")
+DEFAULT_COST = {"lumbar_power": 1.0, "angular_momentum": 1.0, "knee_torque": 1.0,
+                "jerk": 0.01, "torque_change": 0.01}
+
+
+@dataclass(frozen=True)
+class MeshSegment:
+    """A run of collocation intervals inside one phase, with its own duration variable."""
+
+    phase: int
+    name: str
+    n: int
+    stance: Mapping[str, bool]
+    knee_side: str | None          # knee cycle of this leg runs during this segment
+    duration_guess: float
+    duration_bounds: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """The segments of one cycle; node k of the cycle lies in segment ``segment_of_interval[k]``."""
+
+    segments: tuple[MeshSegment, ...]
+
+    @property
+    def n_intervals(self) -> int:
+        return sum(s.n for s in self.segments)
+
+    @property
+    def segment_of_interval(self) -> np.ndarray:
+        return np.concatenate([[i] * s.n for i, s in enumerate(self.segments)]).astype(int)
+
+    def node_stance(self, contact: str) -> np.ndarray:
+        """(N+1,) booleans: contact on the ground at each node (last node = first node)."""
+        per_interval = np.array([self.segments[i].stance[contact] for i in self.segment_of_interval])
+        return np.append(per_interval, per_interval[0])
+
+    def node_times(self, durations: Sequence[float]) -> np.ndarray:
+        """Times (N+1,) of all nodes for given segment durations, s."""
+        t = [0.0]
+        for seg, d in zip(self.segments, durations):
+            t.extend(t[-1] + d * (np.arange(1, seg.n + 1) / seg.n))
+        return np.array(t)
+
+
+MESH_SIZES = {"coarse": (6, 1), "default": (12, 3), "fine": (24, 6)}
+
+
+def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeTrajectory | None,
+               mesh: str = "default", duration_tolerance: float = 0.3) -> Mesh:
+    """Segments for one cycle: intervals per swing and per multiple support from ``MESH_SIZES``.
+
+    A leg swing is split into the knee cycle (fixed duration t_c when the knee moves) and the rest
+    of the swing (free), so theta(t) falls on fixed nodes.
+    """
+    if mesh not in MESH_SIZES:
+        raise ValueError(f"unknown mesh {mesh!r}; choose one of {sorted(MESH_SIZES)}")
+    n_swing, n_support = MESH_SIZES[mesh]
+    segments = []
+    lo, hi = 1.0 - duration_tolerance, 1.0 + duration_tolerance
+    for i, ph in enumerate(pattern.phases):
+        stance = {c: pattern.stance(ph, c) for c in CONTACTS}
+        d_ref = ph.fraction * cycle_s
+        n = n_swing if ph.swing else n_support
+        if ph.knee is None:
+            segments.append(MeshSegment(i, ph.name, n, stance, None, d_ref, (lo * d_ref, hi * d_ref)))
+            continue
+        n_knee = max(n - max(1, n // 6), 1)
+        n_rest = n - n_knee
+        moving = knee is not None and not knee.is_locked
+        if moving:
+            t_c = knee.t_c
+            rest_guess = max(d_ref - t_c, 0.05)
+            rest_hi = max(hi * d_ref - t_c, 0.15)
+            segments.append(MeshSegment(i, ph.name + " (knee cycle)", n_knee, stance, ph.knee, t_c, (t_c, t_c)))
+            segments.append(MeshSegment(i, ph.name + " (knee locked)", n_rest, stance, None, rest_guess,
+                                        (0.02, rest_hi)))
+        else:
+            f = n_knee / n
+            segments.append(MeshSegment(i, ph.name + " (knee cycle)", n_knee, stance, ph.knee, f * d_ref,
+                                        (lo * f * d_ref, hi * f * d_ref)))
+            segments.append(MeshSegment(i, ph.name + " (knee locked)", n_rest, stance, None, (1 - f) * d_ref,
+                                        (0.02, hi * (1 - f) * d_ref)))
+    return Mesh(tuple(segments))
+
+
+def prescribed_knees(mesh: Mesh, knee: KneeTrajectory | None) -> dict[str, np.ndarray]:
+    """Knee q, qd, qdd at every node, (3, N+1) per knee coordinate: theta(t) in its knee cycle, else 0."""
+    N = mesh.n_intervals
+    out = {k: np.zeros((3, N + 1)) for k in KNEES}
+    if knee is None or knee.is_locked:
+        return out
+    k0 = 0
+    for seg in mesh.segments:
+        if seg.knee_side is not None:
+            t = np.arange(seg.n + 1) * knee.t_c / seg.n
+            vals = np.vstack([knee.theta(t), knee.theta_dot(t), knee.theta_ddot(t)])
+            vals[:, -1] = 0.0  # end of the knee cycle: locked again
+            out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n + 1] = vals
+        k0 += seg.n
+    return out
+
+
+@dataclass
+class Bounds:
+    """Physical bounds used by the problem (SI; angles in radians)."""
+
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    tau_lower: np.ndarray
+    tau_upper: np.ndarray
+    residual_n: float = 1.0
+    residual_nm: float = 1.0
+    contact_tolerance_n: float = 2.0
+    torque_tolerance_nm: float = 0.5
+    stance_slip_m_s: float = 0.1
+    speed_tolerance: float = 0.15
+    stride_bounds_m: tuple[float, float] = (0.2, 1.0)
+    swing_clearance_m: float = 0.002
+    min_foot_width_m: float = 0.08
+    min_crutch_foot_width_m: float = 0.08
+
+
+def default_bounds(model: CrutchModel, motor_limit_nm: float,
+                   hip_limits_nm: Mapping[str, float] | None = None) -> Bounds:
+    """Joint ranges (degrees converted to radians), the knee motor limit and optional hip bounds."""
+    deg = np.pi / 180
+    rng = {
+        "pelvis_tilt": (-30, 30), "pelvis_list": (-20, 20), "pelvis_rotation": (-30, 30),
+        "pelvis_tx": (-1.0 / deg, 5.0 / deg), "pelvis_ty": (-2.0 / deg, 2.0 / deg), "pelvis_tz": (-0.5 / deg, 0.5 / deg),
+        "hip_flexion_r": (-30, 90), "hip_adduction_r": (-30, 20), "hip_rotation_r": (-30, 30),
+        "hip_flexion_l": (-30, 90), "hip_adduction_l": (-30, 20), "hip_rotation_l": (-30, 30),
+        "knee_angle_r": (0, 90), "knee_angle_l": (0, 90),
+        "lumbar_extension": (-45, 30), "lumbar_bending": (-30, 30), "lumbar_rotation": (-30, 30),
+    }
+    for s in ("r", "l"):
+        rng.update({f"arm_flex_{s}": (-60, 90), f"arm_add_{s}": (-90, 30), f"arm_rot_{s}": (-60, 60),
+                    f"elbow_flex_{s}": (0, 120), f"pro_sup_{s}": (-90, 90),
+                    f"wrist_flex_{s}": (-60, 60), f"wrist_dev_{s}": (-40, 40)})
+    lo = np.array([rng[c][0] * deg for c in model.coordinates])
+    hi = np.array([rng[c][1] * deg for c in model.coordinates])
+    names = model.coordinates[6:]
+    big = 5.0 * model.body_weight_n * model.subject.height_m
+    tau_lo, tau_hi = np.full(25, -big), np.full(25, big)
+    for k in KNEES:
+        i = names.index(k)
+        tau_lo[i], tau_hi[i] = -motor_limit_nm, motor_limit_nm
+    for name, lim in (hip_limits_nm or {}).items():
+        i = names.index(name)
+        tau_lo[i], tau_hi[i] = -lim, lim
+    return Bounds(lo, hi, tau_lo, tau_hi)
+
+
+@dataclass
+class Scales:
+    """Nominal magnitudes: every decision variable is divided by these so IPOPT sees order one."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    jerk: np.ndarray
+    tau: float
+    taud: float
+    force: float
+    moment: float
+
+
+def default_scales(model: CrutchModel) -> Scales:
+    trans = np.array([c in ("pelvis_tx", "pelvis_ty", "pelvis_tz") for c in model.coordinates])
+    q = np.where(trans, 1.0, 1.0)
+    return Scales(q=q, qd=np.full(31, 1.0), qdd=np.full(31, 5.0), jerk=np.full(31, 50.0),
+                  tau=0.05 * model.body_weight_n * model.subject.height_m,
+                  taud=0.5 * model.body_weight_n * model.subject.height_m,
+                  force=model.body_weight_n, moment=0.1 * model.body_weight_n * model.subject.height_m)
+
+
+GRF_SLICES = {"foot_r": slice(0, 6), "foot_l": slice(6, 12), "crutch_r": slice(12, 15), "crutch_l": slice(15, 18)}
+N_GRF = 18
+
+
+class NodeFunctions:
+    """Per-node CasADi functions of the model: dynamics residuals, contact forces, kinematics, costs."""
+
+    def __init__(self, model: CrutchModel) -> None:
+        self.model = model
+        sym = model.symbolic
+        q = ca.SX.sym("q", 31)
+        qd = ca.SX.sym("qd", 31)
+        qdd = ca.SX.sym("qdd", 31)
+        tau = ca.SX.sym("tau", 25)
+        grf = ca.SX.sym("grf", N_GRF)
+        self.unit_names = {s: model.foot_unit_names(s) for s in ("r", "l")}
+        names = tuple(self.unit_names["r"] + self.unit_names["l"]
+                      + [model.crutch_tip_name("r"), model.crutch_tip_name("l"),
+                         model.foot_mid_name("r"), model.foot_mid_name("l"),
+                         model.toe_name("r"), model.toe_name("l"), "heel_r", "heel_l"])
+        P, V = sym.points(names)(q, qd)
+        col = {n: i for i, n in enumerate(names)}
+        radius = model.device.crutch_tip_radius_m
+
+        # contact-model forces and the wrenches the ground-reaction controls apply
+        model_grf = []
+        wrench_cols = []
+        for s in ("r", "l"):
+            mid = P[:, col[model.foot_mid_name(s)]]
+            F = ca.SX.zeros(3)
+            M = ca.SX.zeros(3)
+            for n in self.unit_names[s]:
+                fi = foot_unit_force_function(model.foot_unit_group(n))(P[:, col[n]], V[:, col[n]])
+                F += fi
+                M += ca.cross(P[:, col[n]] - mid, fi)
+            model_grf += [F, M]
+            gF, gM = grf[GRF_SLICES[f"foot_{s}"]][0:3], grf[GRF_SLICES[f"foot_{s}"]][3:6]
+            wrench_cols.append(ca.vertcat(gF, gM + ca.cross(mid, gF)))
+        for s in ("r", "l"):
+            tip = P[:, col[model.crutch_tip_name(s)]]
+            model_grf.append(crutch_tip_force_function(radius)(tip, V[:, col[model.crutch_tip_name(s)]]))
+            contact_point = tip - ca.vertcat(0, radius, 0)
+            wrench_cols.append(point_wrench(grf[GRF_SLICES[f"crutch_{s}"]], contact_point))
+        W = ca.horzcat(*wrench_cols)  # order: foot_r, foot_l, crutch_r, crutch_l = model.wrench_bodies
+        tau_id = sym.inverse_dynamics(q, qd, qdd, W)
+        contact = ca.vertcat(*model_grf)
+
+        heights_r = ca.vertcat(*[P[1, col[n]] for n in self.unit_names["r"]], P[1, col["toe_r"]], P[1, col["heel_r"]])
+        heights_l = ca.vertcat(*[P[1, col[n]] for n in self.unit_names["l"]], P[1, col["toe_l"]], P[1, col["heel_l"]])
+        tip_h = ca.vertcat(P[1, col["crutch_tip_r"]] - radius, P[1, col["crutch_tip_l"]] - radius)
+        slip = {}
+        for c, n in (("foot_r", "foot_mid_r"), ("foot_l", "foot_mid_l"),
+                     ("crutch_r", "crutch_tip_r"), ("crutch_l", "crutch_tip_l")):
+            slip[c] = ca.vertcat(V[0, col[n]], V[2, col[n]])
+        lateral = ca.vertcat(P[2, col["foot_mid_r"]], P[2, col["foot_mid_l"]],
+                             P[2, col["crutch_tip_r"]], P[2, col["crutch_tip_l"]])
+        forward = ca.vertcat(P[0, col["foot_mid_r"]], P[0, col["foot_mid_l"]],
+                             P[0, col["crutch_tip_r"]], P[0, col["crutch_tip_l"]])
+
+        L = sym.segment_angular_momenta(q, qd)
+        ang_mom = ca.sumsqr(L)
+        qd_j = qd[6:]
+        lum = [model.coordinates.index(c) - 6 for c in LUMBAR]
+        lumbar_power = ca.sumsqr(qd_j[lum] * tau[lum])
+        joint_power = ca.sumsqr(qd_j * tau)
+        knee_idx = [model.coordinates.index(k) - 6 for k in KNEES]
+        knee_torque = ca.sumsqr(tau[knee_idx])
+
+        self.eval = ca.Function(
+            "node", [q, qd, qdd, tau, grf],
+            [tau_id[:6], tau_id[6:] - tau, grf - contact, heights_r, heights_l, tip_h,
+             ca.vertcat(slip["foot_r"], slip["foot_l"], slip["crutch_r"], slip["crutch_l"]), lateral, forward,
+             ca.vertcat(ang_mom, lumbar_power, joint_power, knee_torque)],
+            ["q", "qd", "qdd", "tau", "grf"],
+            ["pelvis_residual", "torque_mismatch", "contact_mismatch", "heights_r", "heights_l", "tip_heights",
+             "slip", "lateral", "forward", "costs"])
+        self.cost_index = {"angular_momentum": 0, "lumbar_power": 1, "joint_power": 2, "knee_torque": 3}
+        self.contact_only = ca.Function("contact", [q, qd], [contact])
+
+
+@dataclass
+class Guess:
+    """A full trajectory to start from (physical units): nodes as rows, coordinate order."""
+
+    q: np.ndarray       # (N+1, 31)
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray     # (N+1, 25)
+    grf: np.ndarray     # (N+1, 18)
+    jerk: np.ndarray    # (N+1, 31)
+    taud: np.ndarray    # (N+1, 25)
+    durations: np.ndarray
+    stride_m: float
+
+
+@dataclass
+class ProblemSpec:
+    """Everything that defines one problem besides the model: mesh, knee, bounds, targets, cost."""
+
+    mesh: Mesh
+    knee: KneeTrajectory | None
+    bounds: Bounds
+    speed_ref_m_s: float
+    stride_ref_m: float
+    cost: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_COST))
+    q_track: np.ndarray | None = None     # (N+1, 31) tracking targets
+    tau_track: np.ndarray | None = None   # (N+1, 25)
+    track_weights: np.ndarray | None = None  # (31,) for track_all
+
+
+class CrutchOCP:
+    """Builds the NLP of one prediction (or tracking) problem; ``solve.py`` solves it."""
+
+    def __init__(self, model: CrutchModel, spec: ProblemSpec, nodes: NodeFunctions | None = None) -> None:
+        unknown = set(spec.cost) - set(COST_TERMS)
+        if unknown:
+            raise ValueError(f"unknown cost terms {sorted(unknown)}; known: {', '.join(COST_TERMS)}")
+        self.model = model
+        self.spec = spec
+        self.nodes = nodes or NodeFunctions(model)
+        self.scales = default_scales(model)
+        self.N = spec.mesh.n_intervals
+        self.free = np.array([i for i, c in enumerate(model.coordinates) if c not in KNEES])
+        self.knee_cols = np.array([model.coordinates.index(k) for k in KNEES])
+        self.knees = prescribed_knees(spec.mesh, spec.knee)
+        self._build()
+
+    # ----- variable layout ---------------------------------------------------------------
+    def _build(self) -> None:
+        N, nf = self.N, len(self.free)
+        S = self.scales
+        blocks = [("q", nf), ("qd", nf), ("qdd", nf), ("tau", 25), ("jerk", nf), ("taud", 25), ("grf", N_GRF)]
+        self.layout = blocks
+        syms = {name: ca.MX.sym(name, n, N + 1) for name, n in blocks}
+        nseg = len(self.spec.mesh.segments)
+        dur = ca.MX.sym("durations", nseg)
+        stride = ca.MX.sym("stride")
+        self.x = ca.vertcat(*[ca.vec(syms[n]) for n, _ in blocks], dur, stride)
+        self.syms, self.dur, self.stride = syms, dur, stride
+
+        sf = self.free
+        sc = {"q": S.q[sf], "qd": S.qd[sf], "qdd": S.qdd[sf], "tau": np.full(25, S.tau),
+              "jerk": S.jerk[sf], "taud": np.full(25, S.taud),
+              "grf": np.array([S.force] * 3 + [S.moment] * 3 + [S.force] * 3 + [S.moment] * 3 + [S.force] * 6)}
+        self.var_scale = sc
+        phys = {n: ca.diag(ca.DM(sc[n])) @ syms[n] for n, _ in blocks}
+        self.phys = phys
+
+        # full coordinate matrices: free rows from variables, knee rows prescribed
+        sel = np.zeros((31, nf))
+        sel[sf, np.arange(nf)] = 1.0
+        ksel = np.zeros((31, 2))
+        ksel[self.knee_cols, [0, 1]] = 1.0
+
+        def full(name: str, row: int) -> ca.MX:
+            known = np.vstack([self.knees[k][row] for k in KNEES])
+            return ca.DM(sel) @ phys[name] + ca.DM(ksel) @ ca.DM(known)
+
+        Q, QD, QDD = full("q", 0), full("qd", 1), full("qdd", 2)
+        self.Q, self.QD, self.QDD = Q, QD, QDD
+        TAU, GRF = phys["tau"], phys["grf"]
+
+        g, lbg, ubg = [], [], []
+
+        def add(expr, lo, hi):
+            expr = ca.vec(expr)
+            g.append(expr)
+            n = expr.shape[0]
+            lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy() if np.ndim(lo) == 0 else np.asarray(lo, float).ravel())
+            ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy() if np.ndim(hi) == 0 else np.asarray(hi, float).ravel())
+
+        # collocation defects (trapezoidal), scaled by the state's nominal value
+        seg_of = self.spec.mesh.segment_of_interval
+        h = ca.vertcat(*[dur[seg_of[k]] / self.spec.mesh.segments[seg_of[k]].n for k in range(N)]).T  # 1 x N
+        self.h = h
+        for state, rate in (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud")):
+            X, Xd = phys[state], phys[rate]
+            defect = X[:, 1:] - X[:, :-1] - 0.5 * (Xd[:, 1:] + Xd[:, :-1]) * ca.repmat(h, X.shape[0], 1)
+            add(ca.diag(ca.DM(1.0 / sc[state])) @ defect, 0.0, 0.0)
+
+        # per-node model functions, mapped over nodes 0..N-1 (node N equals node 0 by periodicity)
+        nodes = self.nodes.eval.map(N, "serial")
+        out = nodes(Q[:, :N], QD[:, :N], QDD[:, :N], TAU[:, :N], GRF[:, :N])
+        (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, lateral, forward, costs) = out
+        self.node_out = out
+        b = self.spec.bounds
+        add(pelvis_res[0:3, :] / b.residual_n, -1.0, 1.0)
+        add(pelvis_res[3:6, :] / b.residual_nm, -1.0, 1.0)
+        add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
+
+        mesh = self.spec.mesh
+        stance = {c: mesh.node_stance(c)[:N] for c in CONTACTS}
+        tol_f = b.contact_tolerance_n
+        grf_lo, grf_hi = self._grf_bounds(stance)
+        self.grf_bounds = (grf_lo, grf_hi)
+        for c in CONTACTS:
+            rows = GRF_SLICES[c]
+            st = np.where(stance[c])[0]
+            if len(st):
+                # contact model = ground-reaction control in stance (force rows in N, moments in N m)
+                add(grf_mis[rows, st] / S.force, -tol_f / S.force, tol_f / S.force)
+            sw = np.where(~stance[c])[0]
+            if len(sw):
+                heights = {"foot_r": h_r, "foot_l": h_l, "crutch_r": tip_h[0, :], "crutch_l": tip_h[1, :]}[c]
+                add(heights[:, sw], b.swing_clearance_m, np.inf)
+        slip_rows = {"foot_r": slice(0, 2), "foot_l": slice(2, 4), "crutch_r": slice(4, 6), "crutch_l": slice(6, 8)}
+        for c in CONTACTS:
+            st = np.where(stance[c])[0]
+            if len(st):
+                add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s)
+        # no crossing: feet apart, crutch tips lateral to the feet
+        add(lateral[0, :] - lateral[1, :], b.min_foot_width_m, np.inf)
+        add(lateral[2, :] - lateral[0, :], b.min_crutch_foot_width_m, np.inf)
+        add(lateral[1, :] - lateral[3, :], b.min_crutch_foot_width_m, np.inf)
+        # symmetry of foot-crutch lateral distance at the cycle start
+        add((lateral[2, 0] - lateral[0, 0]) - (lateral[1, 0] - lateral[3, 0]), 0.0, 0.0)
+
+        # periodicity (pelvis_tx advanced by the stride length)
+        tx = list(self.free).index(self.model.coordinates.index("pelvis_tx"))
+        shift = np.zeros(nf)
+        shift[tx] = 1.0
+        for name in ("q", "qd", "qdd", "tau", "grf", "jerk", "taud"):
+            X = phys[name]
+            d = X[:, N] - X[:, 0]
+            if name == "q":
+                d = d - ca.DM(shift) * stride
+            add(d / ca.DM(sc[name]), 0.0, 0.0)
+        T = ca.sum1(dur)
+        self.T = T
+        add(stride / T - self.spec.speed_ref_m_s, -b.speed_tolerance * self.spec.speed_ref_m_s,
+            b.speed_tolerance * self.spec.speed_ref_m_s)
+
+        self.g = ca.vertcat(*g)
+        self.lbg = np.concatenate(lbg)
+        self.ubg = np.concatenate(ubg)
+        self.f, self.cost_parts = self._cost(costs, h)
+        self._variable_bounds()
+
+    def _grf_bounds(self, stance) -> tuple[np.ndarray, np.ndarray]:
+        """Ground-reaction control bounds (physical): zero in swing, normal force >= 0 in stance."""
+        N = self.N
+        big = 3.0 * self.model.body_weight_n
+        lo = np.full((N_GRF, N + 1), -big)
+        hi = np.full((N_GRF, N + 1), big)
+        for c in CONTACTS:
+            rows = GRF_SLICES[c]
+            st = np.append(stance[c], stance[c][0])
+            idx = np.arange(rows.start, rows.stop)
+            lo[rows.start + 1, st] = 0.0       # vertical force pushes only
+            lo[np.ix_(idx, ~st)] = 0.0
+            hi[np.ix_(idx, ~st)] = 0.0
+        return lo, hi
+
+    def _cost(self, costs: ca.MX, h: ca.MX):
+        """Weighted cost: integral of the chosen terms (trapezoidal weights), each normalised by its scale."""
+        spec = self.spec
+        N = self.N
+        w_node = 0.5 * (ca.horzcat(h, 0) + ca.horzcat(0, h))  # 1 x (N+1) trapezoid weights
+        w_node = w_node[:, :N] + ca.horzcat(w_node[:, N], ca.MX.zeros(1, N - 1))  # node N folds onto node 0
+        parts = {}
+        S = self.scales
+        mass_scale = self.model.body_weight_n * self.model.subject.height_m
+        for term, weight in spec.cost.items():
+            if weight == 0:
+                continue
+            if term in self.nodes.cost_index:
+                vals = costs[self.nodes.cost_index[term], :]
+                norm = {"angular_momentum": (0.02 * mass_scale) ** 2 / 9.81, "lumbar_power": (0.01 * mass_scale) ** 2,
+                        "joint_power": (0.05 * mass_scale) ** 2, "knee_torque": 25.0 ** 2}[term]
+            elif term == "jerk":
+                vals = ca.sum1((self.phys["jerk"][:, :N] / ca.DM(self.var_scale["jerk"])) ** 2)
+                norm = float(len(self.free))
+            elif term == "torque_change":
+                vals = ca.sum1((self.phys["taud"][:, :N] / S.taud) ** 2)
+                norm = 25.0
+            elif term == "track_all":
+                wq = ca.DM(spec.track_weights if spec.track_weights is not None else np.ones(31))
+                err = self.Q[:, :N] - ca.DM(spec.q_track[:N].T)
+                vals = ca.sum1(ca.diag(wq) @ err ** 2)
+                norm = (3 * np.pi / 180) ** 2 * 31
+            elif term == "track_upper_limbs":
+                idx = list(range(17, 31))
+                err = self.Q[idx, :N] - ca.DM(spec.q_track[:N, idx].T)
+                vals = ca.sum1(err ** 2)
+                norm = (5 * np.pi / 180) ** 2 * len(idx)
+            elif term == "track_torques":
+                names = self.model.coordinates[6:]
+                idx = [names.index(c) for c in LUMBAR + HIP_FLEXION]
+                err = self.phys["tau"][idx, :N] - ca.DM(spec.tau_track[:N, idx].T)
+                vals = ca.sum1(err ** 2)
+                norm = (0.02 * mass_scale) ** 2 * len(idx)
+            else:  # pragma: no cover - guarded in __init__
+                raise ValueError(term)
+            parts[term] = ca.mtimes(w_node, vals.T) / norm
+        self.term_scales = {t: 1.0 for t in parts}
+        f = sum((spec.cost[t] * v for t, v in parts.items()), ca.MX(0)) / self.T
+        return f, parts
+
+    def term_values(self, x: np.ndarray) -> dict[str, float]:
+        """Value of every cost term (time-averaged, before weights) at a scaled decision vector."""
+        fn = ca.Function("cost_terms", [self.x], [ca.vertcat(*[v / self.T for v in self.cost_parts.values()])])
+        vals = np.array(fn(x)).ravel()
+        return dict(zip(self.cost_parts, vals))
+
+    def normalise_terms(self, x: np.ndarray, floor: float = 1e-8) -> dict[str, float]:
+        """Scale every cost term to 1 at ``x`` (terms of similar magnitude, as in the study); returns the scales."""
+        values = self.term_values(x)
+        self.term_scales = {t: max(abs(v), floor) for t, v in values.items()}
+        self.f = sum((self.spec.cost[t] * self.cost_parts[t] / self.term_scales[t] for t in self.cost_parts),
+                     ca.MX(0)) / self.T
+        return self.term_scales
+
+    def _variable_bounds(self) -> None:
+        """Box bounds of the scaled decision vector."""
+        N, sf, b = self.N, self.free, self.spec.bounds
+        lo, hi = [], []
+
+        def box(name, l, u):
+            s = self.var_scale[name][:, None]
+            lo.append((np.broadcast_to(l, (len(s), N + 1)) / s).ravel(order="F"))
+            hi.append((np.broadcast_to(u, (len(s), N + 1)) / s).ravel(order="F"))
+
+        ql, qu = b.q_lower[sf][:, None].copy(), b.q_upper[sf][:, None].copy()
+        ql = np.repeat(ql, N + 1, axis=1)
+        qu = np.repeat(qu, N + 1, axis=1)
+        free_names = [self.model.coordinates[i] for i in sf]
+        # fix the pelvis' forward and lateral position at the cycle start (translation invariance)
+        for name in ("pelvis_tx", "pelvis_tz"):
+            i = free_names.index(name)
+            ql[i, 0] = qu[i, 0] = 0.0
+        box("q", ql, qu)
+        box("qd", np.full((len(sf), 1), -20.0), np.full((len(sf), 1), 20.0))
+        box("qdd", np.full((len(sf), 1), -200.0), np.full((len(sf), 1), 200.0))
+        box("tau", b.tau_lower[:, None], b.tau_upper[:, None])
+        box("jerk", np.full((len(sf), 1), -5000.0), np.full((len(sf), 1), 5000.0))
+        box("taud", np.full((25, 1), -1e4), np.full((25, 1), 1e4))
+        gl, gu = self.grf_bounds
+        box("grf", gl, gu)
+        segs = self.spec.mesh.segments
+        lo.append(np.array([s.duration_bounds[0] for s in segs]))
+        hi.append(np.array([s.duration_bounds[1] for s in segs]))
+        lo.append(np.array([b.stride_bounds_m[0]]))
+        hi.append(np.array([b.stride_bounds_m[1]]))
+        self.lbx = np.concatenate(lo)
+        self.ubx = np.concatenate(hi)
+
+    # ----- packing ------------------------------------------------------------------------
+    def pack(self, guess: Guess) -> np.ndarray:
+        """Scaled decision vector from a physical guess (node rows)."""
+        sf = self.free
+        mats = {"q": guess.q[:, sf], "qd": guess.qd[:, sf], "qdd": guess.qdd[:, sf], "tau": guess.tau,
+                "jerk": guess.jerk[:, sf], "taud": guess.taud, "grf": guess.grf}
+        parts = [(mats[n].T / self.var_scale[n][:, None]).ravel(order="F") for n, _ in self.layout]
+        parts.append(np.asarray(guess.durations, float))
+        parts.append(np.array([guess.stride_m]))
+        return np.clip(np.concatenate(parts), self.lbx, self.ubx)
+
+    def unpack(self, x: np.ndarray) -> Guess:
+        """Physical trajectories (node rows, all 31 coordinates) from a scaled decision vector."""
+        x = np.asarray(x, float).ravel()
+        N, sf = self.N, self.free
+        out, k = {}, 0
+        for name, n in self.layout:
+            m = x[k:k + n * (N + 1)].reshape((n, N + 1), order="F") * self.var_scale[name][:, None]
+            out[name] = m.T
+            k += n * (N + 1)
+        durations = x[k:k + len(self.spec.mesh.segments)]
+        stride = float(x[-1])
+
+        def full(name, row):
+            m = np.zeros((N + 1, 31))
+            m[:, sf] = out[name]
+            for j, kname in enumerate(KNEES):
+                m[:, self.knee_cols[j]] = self.knees[kname][row]
+            return m
+
+        jerk = np.zeros((N + 1, 31))
+        jerk[:, sf] = out["jerk"]
+        return Guess(full("q", 0), full("qd", 1), full("qdd", 2), out["tau"], out["grf"], jerk, out["taud"],
+                     durations, stride)

@@ -1,0 +1,242 @@
+"""``predict``: one crutch-orthosis gait prediction for a subject, device and knee setting.
+
+Workflow (DESIGN.md section 4): reference locked-knee cycle -> hip torque bounds (peak reference
+torque / hip capacity) -> this problem, warm-started from the reference or a previous prediction
+-> IPOPT -> independent check with Pinocchio -> clinical measures.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Mapping
+
+import numpy as np
+import pinocchio as pin
+
+from .contact import crutch_tip_force, foot_unit_force
+from .knee import KneeTrajectory
+from .measures import compute_measures
+from .model import CrutchModel, build_model
+from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, CrutchOCP, Guess, NodeFunctions, ProblemSpec, build_mesh,
+                  default_bounds)
+from .patterns import CONTACTS, load_pattern
+from .prediction import Prediction
+from .reference import ReferenceCycle, get_reference, resample
+from .solve import ProgressFn, solve_ocp
+from .subject import Device, Subject
+from .template import gait_targets
+
+CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mismatch_n": 2.5, "knee_error_rad": 1e-6,
+                "swing_contact_force_n": 5.0}
+
+_NODE_CACHE: dict[str, NodeFunctions] = {}
+
+
+def _nodes_for(model: CrutchModel) -> NodeFunctions:
+    """Per-model node functions, built once per subject/device in this process."""
+    key = model.subject.model_dump_json() + model.device.model_dump_json()
+    if key not in _NODE_CACHE:
+        _NODE_CACHE[key] = NodeFunctions(model)
+    return _NODE_CACHE[key]
+
+
+def hip_limits(reference: ReferenceCycle, hip_capacity: float) -> dict[str, float]:
+    """Hip torque bound per hip coordinate: the reference's peak divided by the capacity fraction (N m)."""
+    return {h: reference.hip_peak_torques_nm[h] / hip_capacity for h in HIPS}
+
+
+def predict(subject: Subject, device: Device | None = None, knee: KneeTrajectory | None = None,
+            pattern: str = "four_point_alternating", warm_start: Prediction | None = None, mesh: str = "default",
+            progress: ProgressFn | None = None, cost: Mapping[str, float] | None = None,
+            reference: ReferenceCycle | None = None, log: Callable[[str], None] = lambda s: None,
+            ipopt_options: dict | None = None) -> Prediction:
+    """Predict one gait cycle; ``knee=None`` is the locked knee. Never raises for a solver failure.
+
+    The result carries ``converged``, ``status`` and the independent ``check``; a setting the
+    motor or the hips cannot produce ends with ``infeasible_reason`` set.
+    """
+    device = device or Device()
+    pat = load_pattern(pattern)
+    model = build_model(subject, device)
+    nodes = _nodes_for(model)
+    ref = reference or get_reference(model, pat, log=log, nodes=nodes)
+    targets = gait_targets(model, pat)
+    ref_mesh = build_mesh(pat, targets.cycle_s, None, ref.mesh)
+    problem_mesh = build_mesh(pat, ref.cycle_s, knee, mesh)
+    limits = hip_limits(ref, subject.hip_capacity)
+    bounds = default_bounds(model, device.knee_motor_peak_torque_nm, limits)
+    spec = ProblemSpec(problem_mesh, knee, bounds, targets.speed_m_s, targets.stride_m,
+                       cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None)
+    ref_on_mesh = resample(ref.guess, ref_mesh, build_mesh(pat, ref.cycle_s, None, mesh))
+    if {"track_all", "track_upper_limbs", "track_torques"} & set(spec.cost):
+        spec.q_track, spec.tau_track = ref_on_mesh.q, ref_on_mesh.tau
+    ocp = CrutchOCP(model, spec, nodes)
+
+    # term scales from the reference (locked knee, same mesh), so every setting has the same objective
+    locked_spec = ProblemSpec(build_mesh(pat, ref.cycle_s, None, mesh), None, bounds, targets.speed_m_s,
+                              targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track)
+    locked = ocp if knee is None or knee.is_locked else CrutchOCP(model, locked_spec, nodes)
+    scales = locked.term_values(locked.pack(ref_on_mesh))
+    ocp.term_scales = {t: max(abs(v), 1e-8) for t, v in scales.items()}
+    ocp.f = sum((spec.cost[t] * ocp.cost_parts[t] / ocp.term_scales[t] for t in ocp.cost_parts), 0) / ocp.T
+
+    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, mesh, ref.cycle_s, knee)
+    x0 = ocp.pack(start)
+    log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
+        f"knee {'locked' if knee is None else knee.model_dump()}")
+    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options)
+    sol = ocp.unpack(out.x)
+    return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
+
+
+def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh, mesh_name: str,
+                   cycle_s: float, knee: KneeTrajectory | None) -> Guess:
+    """The reference on this mesh, or a previous prediction's nodes when it has the same layout."""
+    if warm_start is not None and warm_start.mesh == mesh_name and warm_start.q.shape[0] == ref_on_mesh.q.shape[0]:
+        g = Guess(warm_start.q, warm_start.qd, warm_start.qdd, warm_start.tau,
+                  np.column_stack([np.hstack([warm_start.grf[c], warm_start.grf_moments[c]])
+                                   if c.startswith("foot") else warm_start.grf[c] for c in CONTACTS]),
+                  np.asarray(warm_start.extra.get("jerk", np.zeros_like(warm_start.q))),
+                  np.asarray(warm_start.extra.get("taud", np.zeros_like(warm_start.tau))),
+                  np.asarray(warm_start.durations), warm_start.stride_m)
+    else:
+        g = Guess(**{k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for k, v in vars(ref_on_mesh).items()})
+    # durations: keep the guess, but the knee-cycle segments take t_c exactly
+    d = np.asarray(g.durations, float).copy()
+    for i, seg in enumerate(problem_mesh.segments):
+        lo, hi = seg.duration_bounds
+        d[i] = min(max(d[i], lo), hi)
+    g.durations = d
+    return g
+
+
+def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subject, device: Device,
+              knee: KneeTrajectory | None, pattern: str, mesh_name: str, limits: Mapping[str, float]) -> Prediction:
+    mesh = ocp.spec.mesh
+    time = mesh.node_times(sol.durations)
+    stance = {c: mesh.node_stance(c) for c in CONTACTS}
+    grf, moments, points = {}, {}, {}
+    for c in CONTACTS:
+        sl = GRF_SLICES[c]
+        grf[c] = sol.grf[:, sl.start:sl.start + 3]
+        side = c[-1]
+        if c.startswith("foot"):
+            moments[c] = sol.grf[:, sl.start + 3:sl.start + 6]
+            points[c] = model.points_positions([model.foot_mid_name(side)], sol.q)[:, 0]
+        else:
+            tip = model.points_positions([model.crutch_tip_name(side)], sol.q)[:, 0]
+            points[c] = tip - np.array([0.0, model.device.crutch_tip_radius_m, 0.0])
+            moments[c] = np.zeros_like(tip)
+    check = independent_check(model, ocp, sol, time, stance)
+    knee_idx = [model.coordinates[6:].index(k) for k in KNEES]
+    knee_peak = float(np.max(np.abs(sol.tau[:, knee_idx])))
+    crutch_peak = float(max(np.max(grf[c][:, 1]) for c in ("crutch_r", "crutch_l")) / model.body_weight_n)
+    measures = None
+    try:
+        measures = compute_measures(model, time, sol.q, stance)
+    except ValueError as err:  # a degenerate cycle: keep the result, say why no measures
+        check["measures_error"] = str(err)
+    infeasible = None
+    if not out.converged:
+        infeasible = _infeasibility_evidence(out.status, sol, model, device, limits, knee)
+    return Prediction(
+        converged=out.converged, status=out.status, iterations=out.iterations, solve_time_s=out.solve_time_s,
+        time=time, q=sol.q, qd=sol.qd, qdd=sol.qdd, tau=sol.tau, grf=grf, grf_moments=moments, grf_points=points,
+        stance=stance, check=check, measures=measures, knee=None if knee is None else knee.model_dump(),
+        knee_peak_torque_nm=knee_peak, knee_torque_limit_nm=device.knee_motor_peak_torque_nm,
+        crutch_peak_load_bw=crutch_peak, hip_torque_limits_nm=dict(limits), subject=subject.model_dump(),
+        device=device.model_dump(), pattern=pattern, mesh=mesh_name, durations=np.asarray(sol.durations),
+        stride_m=sol.stride_m, infeasible_reason=infeasible,
+        extra={"jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
+               "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales})
+
+
+def _infeasibility_evidence(status: str, sol: Guess, model: CrutchModel, device: Device,
+                            limits: Mapping[str, float], knee: KneeTrajectory | None) -> str:
+    """Why the solver stopped, with the torques at their bounds at its last iterate."""
+    names = model.coordinates[6:]
+    at_bound = []
+    for k in KNEES:
+        peak = np.max(np.abs(sol.tau[:, names.index(k)]))
+        if peak >= 0.98 * device.knee_motor_peak_torque_nm:
+            at_bound.append(f"{k} torque {peak:.1f} N m at the motor limit {device.knee_motor_peak_torque_nm:g} N m")
+    for h, lim in limits.items():
+        peak = np.max(np.abs(sol.tau[:, names.index(h)]))
+        if peak >= 0.98 * lim:
+            at_bound.append(f"{h} torque {peak:.1f} N m at the hip capacity bound {lim:.1f} N m")
+    evidence = "; ".join(at_bound) if at_bound else "no torque at its bound at the last iterate"
+    setting = "locked knee" if knee is None else f"k_a={knee.k_a:g} deg, t_c={knee.t_c:g} s"
+    return f"no feasible gait found for {setting} (IPOPT: {status}); {evidence}"
+
+
+def _knee_targets(knee: KneeTrajectory | None, time: np.ndarray, stance: Mapping[str, np.ndarray]) -> dict:
+    """theta(t) from each foot's swing start (from the contact schedule and node times), 0 elsewhere."""
+    out = {}
+    for side in ("r", "l"):
+        target = np.zeros(len(time))
+        if knee is not None and not knee.is_locked:
+            on = np.asarray(stance[f"foot_{side}"], bool)
+            starts = np.where(on[:-1] & ~on[1:])[0] + 1
+            t0 = time[starts[0]]
+            T = time[-1] - time[0]
+            t_rel = np.mod(time - t0, T)
+            target = np.where(t_rel <= knee.t_c + 1e-12, knee.theta(np.minimum(t_rel, knee.t_c)), 0.0)
+        out[f"knee_angle_{side}"] = target
+    return out
+
+
+def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.ndarray,
+                      stance: Mapping[str, np.ndarray]) -> dict:
+    """Recompute dynamics with ``pinocchio.rnea`` and contact forces numerically at every node.
+
+    Reports the largest pelvis residual, torque mismatch, contact-force mismatch (stance) and
+    knee-trajectory error; ``passed`` is False if any exceeds ``CHECK_LIMITS``.
+    """
+    data = model.pin.createData()
+    N = ocp.N
+    radius = model.device.crutch_tip_radius_m
+    knee_target = _knee_targets(ocp.spec.knee, time, stance)
+    worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0, "knee_error_rad": 0.0,
+             "swing_contact_force_n": 0.0}
+    jids = {b: model.pin.getJointId(model.symbolic._wrench_joint(b)) for b in model.wrench_bodies}
+    for k in range(N):
+        q, qd, qdd = sol.q[k], sol.qd[k], sol.qdd[k]
+        qp, vp, ap = model.to_pin(q), model.to_pin(qd), model.to_pin(qdd)
+        pin.forwardKinematics(model.pin, data, qp, vp)
+        fext = pin.StdVec_Force()
+        for _ in range(model.pin.njoints):
+            fext.append(pin.Force.Zero())
+        for c in CONTACTS:
+            sl = GRF_SLICES[c]
+            side = c[-1]
+            F = sol.grf[k, sl.start:sl.start + 3]
+            if c.startswith("foot"):
+                mid = model.point_position(model.foot_mid_name(side), q)
+                M = sol.grf[k, sl.start + 3:sl.start + 6] + np.cross(mid, F)
+                model_f, model_m = np.zeros(3), np.zeros(3)
+                for n in model.foot_unit_names(side):
+                    p = model.point_position(n, q)
+                    f = foot_unit_force(model.foot_unit_group(n), p, model.point_velocity(n, q, qd))
+                    model_f += f
+                    model_m += np.cross(p - mid, f)
+                mismatch = max(np.max(np.abs(model_f - F)), np.max(np.abs(model_m - sol.grf[k, sl.start + 3:sl.start + 6])))
+            else:
+                tip = model.point_position(model.crutch_tip_name(side), q)
+                M = np.cross(tip - np.array([0.0, radius, 0.0]), F)
+                model_f = crutch_tip_force(radius, tip, model.point_velocity(model.crutch_tip_name(side), q, qd))
+                mismatch = np.max(np.abs(model_f - F))
+            if stance[c][k]:
+                worst["contact_mismatch_n"] = max(worst["contact_mismatch_n"], float(mismatch))
+            else:
+                worst["swing_contact_force_n"] = max(worst["swing_contact_force_n"], float(np.max(np.abs(model_f))))
+            jid = jids[c]
+            fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(F, M))
+        tau = model.from_pin(pin.rnea(model.pin, data, qp, vp, ap, fext))
+        worst["pelvis_residual"] = max(worst["pelvis_residual"], float(np.max(np.abs(tau[:6]))))
+        worst["torque_mismatch_nm"] = max(worst["torque_mismatch_nm"], float(np.max(np.abs(tau[6:] - sol.tau[k]))))
+        for j, kname in enumerate(KNEES):
+            col = model.coordinate_index(kname)
+            worst["knee_error_rad"] = max(worst["knee_error_rad"], float(abs(q[col] - knee_target[kname][k])))
+    result = {k: round(v, 9) for k, v in worst.items()}
+    result["limits"] = dict(CHECK_LIMITS)
+    result["passed"] = all(worst[k] <= CHECK_LIMITS[k] for k in CHECK_LIMITS)
+    return result

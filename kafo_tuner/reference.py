@@ -1,0 +1,177 @@
+"""The reference locked-knee cycle: template -> inverse kinematics -> tracking OCP (stored, versioned).
+
+Stages are separate functions so a failure says where and why. The tracking OCP starts with loose
+residual and contact tolerances and tightens them, each solve warm-started from the last.
+References for the default subjects are stored in ``models/references``; any other subject's is
+computed on first use and cached (``$KAFO_CACHE_DIR``, default ``~/.cache/kafo-tuner``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .data import models_dir
+from .model import CrutchModel
+from .ocp import FORMULATION_VERSION, HIPS, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh, default_bounds
+from .patterns import CrutchPattern
+from .solve import solve_ocp
+from .template import balanced_guess, gait_targets, inverse_kinematics
+
+REFERENCE_MESH = "default"
+TRACK_COST = {"track_all": 1.0, "jerk": 0.01, "torque_change": 0.01}
+HOMOTOPY = ((50.0, 50.0, 5.0), (1.0, 2.0, 0.5))  # (pelvis residual N|Nm, contact tolerance N, torque tolerance N m)
+
+
+class ReferenceError(RuntimeError):
+    """The reference cycle could not be made; ``stage`` names the step that failed."""
+
+    def __init__(self, stage: str, detail: str) -> None:
+        super().__init__(f"reference cycle failed at stage '{stage}': {detail}")
+        self.stage = stage
+
+
+@dataclass
+class ReferenceCycle:
+    """A dynamically consistent locked-knee cycle on a mesh, with the hip-torque peaks it needs."""
+
+    key: str
+    pattern: str
+    mesh: str
+    guess: Guess
+    hip_peak_torques_nm: dict[str, float]
+    stages: list[dict]
+    version: str = FORMULATION_VERSION
+
+    @property
+    def cycle_s(self) -> float:
+        return float(np.sum(self.guess.durations))
+
+    def save(self, path: Path) -> None:
+        """Write as ``.npz`` (arrays) with the metadata as a JSON string."""
+        meta = {"key": self.key, "pattern": self.pattern, "mesh": self.mesh, "version": self.version,
+                "hip_peak_torques_nm": self.hip_peak_torques_nm, "stages": self.stages,
+                "stride_m": self.guess.stride_m}
+        g = self.guess
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, q=g.q, qd=g.qd, qdd=g.qdd, tau=g.tau, grf=g.grf, jerk=g.jerk, taud=g.taud,
+                            durations=g.durations, meta=json.dumps(meta))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: Path) -> "ReferenceCycle":
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+            g = Guess(z["q"], z["qd"], z["qdd"], z["tau"], z["grf"], z["jerk"], z["taud"], z["durations"],
+                      float(meta["stride_m"]))
+        return cls(meta["key"], meta["pattern"], meta["mesh"], g, meta["hip_peak_torques_nm"], meta["stages"],
+                   meta["version"])
+
+
+def reference_key(model: CrutchModel, pattern: CrutchPattern, mesh: str) -> str:
+    """Content hash of everything that determines the reference."""
+    payload = {"subject": model.subject.model_dump(), "device": model.device.model_dump(),
+               "pattern": pattern.name, "mesh": mesh, "formulation": FORMULATION_VERSION}
+    payload["subject"].pop("hip_capacity")  # the reference walk does not depend on it
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Where computed references and results are cached."""
+    return Path(os.environ.get("KAFO_CACHE_DIR", Path.home() / ".cache" / "kafo-tuner"))
+
+
+def _stored_paths(key: str) -> list[Path]:
+    return [models_dir() / "references" / f"{key}.npz", cache_dir() / "references" / f"{key}.npz"]
+
+
+def hip_peaks(model: CrutchModel, guess: Guess) -> dict[str, float]:
+    """Peak |hip torque| of each hip coordinate over the cycle, N m."""
+    names = model.coordinates[6:]
+    return {h: float(np.max(np.abs(guess.tau[:, names.index(h)]))) for h in HIPS}
+
+
+def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = REFERENCE_MESH,
+                   log: Callable[[str], None] = print, nodes: NodeFunctions | None = None) -> ReferenceCycle:
+    """Run the reference stages (template, IK, tracking homotopy); raise ReferenceError on failure."""
+    stages = []
+    targets = gait_targets(model, pattern)
+    mesh = build_mesh(pattern, targets.cycle_s, None, mesh_name)
+    times = mesh.node_times([s.duration_guess for s in mesh.segments])
+    log(f"reference: template {pattern.name}, stride {targets.stride_m:.3f} m, cycle {targets.cycle_s:.2f} s, "
+        f"{mesh.n_intervals} intervals")
+    q_ik, info = inverse_kinematics(model, mesh, targets, times)
+    stages.append({"stage": "inverse_kinematics", **info})
+    if not info["converged"]:
+        raise ReferenceError("inverse_kinematics", info["status"])
+    guess = balanced_guess(model, mesh, times, q_ik, targets.stride_m)
+    nodes = nodes or NodeFunctions(model)
+    x = None
+    for residual, contact_tol, torque_tol in HOMOTOPY:
+        b = default_bounds(model, model.device.knee_motor_peak_torque_nm)
+        b.residual_n = b.residual_nm = residual
+        b.contact_tolerance_n = contact_tol
+        b.torque_tolerance_nm = torque_tol
+        spec = ProblemSpec(mesh, None, b, targets.speed_m_s, targets.stride_m, cost=dict(TRACK_COST), q_track=q_ik)
+        ocp = CrutchOCP(model, spec, nodes)
+        x0 = ocp.pack(guess) if x is None else x
+        out = solve_ocp(ocp, x0)
+        stage = f"tracking (residual {residual:g}, contact {contact_tol:g} N)"
+        stages.append({"stage": stage, "converged": out.converged, "status": out.status,
+                       "iterations": out.iterations, "solve_time_s": out.solve_time_s})
+        log(f"reference: {stage}: {out.status} in {out.iterations} iterations, {out.solve_time_s:.1f} s")
+        if not out.converged:
+            raise ReferenceError(stage, out.status)
+        x = out.x
+        guess = ocp.unpack(x)
+    return ReferenceCycle(reference_key(model, pattern, mesh_name), pattern.name, mesh_name, guess,
+                          hip_peaks(model, guess), stages)
+
+
+def get_reference(model: CrutchModel, pattern: CrutchPattern, log: Callable[[str], None] = print,
+                  nodes: NodeFunctions | None = None) -> ReferenceCycle:
+    """Stored reference if there is one for this subject/device/pattern, else compute and cache it."""
+    key = reference_key(model, pattern, REFERENCE_MESH)
+    for path in _stored_paths(key):
+        if path.is_file():
+            return ReferenceCycle.load(path)
+    ref = make_reference(model, pattern, REFERENCE_MESH, log, nodes)
+    ref.save(_stored_paths(key)[1])
+    return ref
+
+
+def resample(guess: Guess, source: Mesh, target: Mesh) -> Guess:
+    """Interpolate a trajectory segment by segment onto another mesh of the same pattern."""
+    if len(source.segments) != len(target.segments):
+        raise ValueError("meshes of different patterns cannot be resampled onto each other")
+
+    def along(m: np.ndarray) -> np.ndarray:
+        rows, k0 = [], 0
+        for i, (a, b) in enumerate(zip(source.segments, target.segments)):
+            src = np.linspace(0, 1, a.n + 1)
+            dst = np.linspace(0, 1, b.n + 1)[:-1]
+            block = m[k0:k0 + a.n + 1]
+            rows.append(np.column_stack([np.interp(dst, src, block[:, j]) for j in range(m.shape[1])]))
+            k0 += a.n
+        rows.append(m[-1:])
+        return np.vstack(rows)
+
+    return Guess(along(guess.q), along(guess.qd), along(guess.qdd), along(guess.tau), along(guess.grf),
+                 along(guess.jerk), along(guess.taud), guess.durations.copy(), guess.stride_m)
+
+
+def reference_summary(ref: ReferenceCycle) -> dict:
+    """JSON-safe description of a reference (for reports)."""
+    return {"key": ref.key, "pattern": ref.pattern, "mesh": ref.mesh, "version": ref.version,
+            "cycle_s": ref.cycle_s, "stride_m": ref.guess.stride_m,
+            "hip_peak_torques_nm": ref.hip_peak_torques_nm, "stages": ref.stages}
+
+
+__all__ = ["ReferenceCycle", "ReferenceError", "get_reference", "make_reference", "resample", "asdict"]

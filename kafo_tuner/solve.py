@@ -1,0 +1,116 @@
+"""Running IPOPT on a ``CrutchOCP``: options, progress reporting, and the raw outcome."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .ocp import CrutchOCP
+
+ProgressFn = Callable[[int, dict], None]
+
+IPOPT_DEFAULTS = {
+    "ipopt.linear_solver": "mumps",
+    "ipopt.mumps_pivot_order": 5,          # METIS: ~3.5x faster factorisation here (DESIGN.md section 8)
+    "ipopt.mumps_mem_percent": 2000,
+    "ipopt.tol": 1e-4,
+    "ipopt.constr_viol_tol": 1e-4,
+    "ipopt.acceptable_tol": 1e-3,
+    "ipopt.acceptable_constr_viol_tol": 1e-3,
+    "ipopt.acceptable_iter": 10,
+    "ipopt.max_iter": 1500,
+    "ipopt.nlp_scaling_method": "gradient-based",
+    "ipopt.mu_strategy": "adaptive",
+    "ipopt.print_level": 0,
+    "print_time": False,
+}
+
+
+@dataclass
+class SolveOutcome:
+    """What IPOPT returned: scaled solution vector, status and timing."""
+
+    x: np.ndarray
+    lam_g: np.ndarray
+    converged: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    objective: float
+    max_violation: float
+
+
+class _IterationReporter(ca.Callback):
+    """Forwards IPOPT iterations to a Python callable (iteration number and objective)."""
+
+    def __init__(self, nx: int, ng: int, fn: ProgressFn) -> None:
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.fn, self.it = nx, ng, fn, 0
+        self.construct("iteration_reporter", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n in ("f",):
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.it += 1
+        try:
+            self.fn(self.it, {"objective": float(arg[1])})
+        except Exception:  # a failing progress display must never stop the solve
+            pass
+        return [0]
+
+
+def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None,
+              options: dict | None = None, lam_g0: np.ndarray | None = None) -> SolveOutcome:
+    """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering); never raises on non-convergence."""
+    opts = dict(IPOPT_DEFAULTS)
+    opts.update(options or {})
+    opts["expand"] = True
+    reporter = None
+    if progress is not None:
+        reporter = _IterationReporter(ocp.x.shape[0], ocp.g.shape[0], progress)
+        opts["iteration_callback"] = reporter
+        opts["iteration_callback_step"] = 1
+    if lam_g0 is not None:
+        opts["ipopt.warm_start_init_point"] = "yes"
+        opts.setdefault("ipopt.warm_start_bound_push", 1e-6)
+        opts.setdefault("ipopt.warm_start_mult_bound_push", 1e-6)
+        opts.setdefault("ipopt.mu_init", 1e-4)
+    solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": ocp.x, "f": ocp.f, "g": ocp.g}, opts)
+    t0 = time.perf_counter()
+    args = dict(x0=x0, lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
+    if lam_g0 is not None:
+        args["lam_g0"] = lam_g0
+    sol = solver(**args)
+    elapsed = time.perf_counter() - t0
+    stats = solver.stats()
+    x = np.array(sol["x"]).ravel()
+    g = np.array(sol["g"]).ravel()
+    viol = float(max(np.max(ocp.lbg - g, initial=0.0), np.max(g - ocp.ubg, initial=0.0)))
+    status = stats.get("return_status", "unknown")
+    converged = bool(stats.get("success", False)) and status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), converged, status, int(stats.get("iter_count", -1)),
+                        elapsed, float(sol["f"]), viol)
