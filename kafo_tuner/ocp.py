@@ -25,7 +25,7 @@ from .knee import KneeTrajectory
 from .model import CrutchModel, point_wrench
 from .patterns import CONTACTS, CrutchPattern
 
-FORMULATION_VERSION = "1"
+FORMULATION_VERSION = "2"  # bump whenever the problem changes: stored references and cached results depend on it
 
 KNEES = ("knee_angle_r", "knee_angle_l")
 HIP_FLEXION = ("hip_flexion_r", "hip_flexion_l")
@@ -78,7 +78,7 @@ class Mesh:
         return np.array(t)
 
 
-MESH_SIZES = {"coarse": (6, 1), "default": (12, 3), "fine": (24, 6)}
+MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4)}  # intervals per swing, per multiple support
 
 
 def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeTrajectory | None,
@@ -136,6 +136,25 @@ def prescribed_knees(mesh: Mesh, knee: KneeTrajectory | None) -> dict[str, np.nd
     return out
 
 
+def _stance_runs(on: np.ndarray) -> list[list[int]]:
+    """Runs of consecutive stance nodes of a periodic schedule (node N is node 0), each in time order."""
+    n = len(on)
+    if on.all():
+        return [list(range(n))]
+    start = int(np.argmin(on))  # a swing node: runs are found walking forward from it
+    runs, cur = [], []
+    for k in range(1, n + 1):
+        j = (start + k) % n
+        if on[j]:
+            cur.append(j)
+        elif cur:
+            runs.append(cur)
+            cur = []
+    if cur:
+        runs.append(cur)
+    return runs
+
+
 @dataclass
 class Bounds:
     """Physical bounds used by the problem (SI; angles in radians)."""
@@ -148,7 +167,8 @@ class Bounds:
     residual_nm: float = 1.0
     contact_tolerance_n: float = 2.0
     torque_tolerance_nm: float = 0.5
-    stance_slip_m_s: float = 0.1
+    stance_slip_m_s: float = 0.05
+    stance_drift_m: float = 0.01
     speed_tolerance: float = 0.15
     stride_bounds_m: tuple[float, float] = (0.2, 1.0)
     swing_clearance_m: float = 0.002
@@ -363,9 +383,12 @@ class CrutchOCP:
         ksel = np.zeros((31, 2))
         ksel[self.knee_cols, [0, 1]] = 1.0
 
+        # prescribed knee q, qd, qdd are NLP parameters, so one solver serves every knee setting
+        self.p_knee = ca.MX.sym("knee", 6, N + 1)  # rows: (q, qd, qdd) x (right, left)
+
         def full(name: str, row: int) -> ca.MX:
-            known = np.vstack([self.knees[k][row] for k in KNEES])
-            return ca.DM(sel) @ phys[name] + ca.DM(ksel) @ ca.DM(known)
+            known = self.p_knee[2 * row:2 * row + 2, :]
+            return ca.DM(sel) @ phys[name] + ca.DM(ksel) @ known
 
         Q, QD, QDD = full("q", 0), full("qd", 1), full("qdd", 2)
         self.Q, self.QD, self.QDD = Q, QD, QDD
@@ -395,8 +418,8 @@ class CrutchOCP:
         (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, lateral, forward, costs) = out
         self.node_out = out
         b = self.spec.bounds
-        add(pelvis_res[0:3, :] / b.residual_n, -1.0, 1.0)
-        add(pelvis_res[3:6, :] / b.residual_nm, -1.0, 1.0)
+        add(pelvis_res[0:3, :], -b.residual_n, b.residual_n)
+        add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm)
         add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
 
         mesh = self.spec.mesh
@@ -419,6 +442,15 @@ class CrutchOCP:
             st = np.where(stance[c])[0]
             if len(st):
                 add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s)
+        # no sliding: in each stance, the foot midpoint / crutch tip stays where it touched down
+        for row, c in enumerate(CONTACTS):
+            for run in _stance_runs(stance[c]):
+                anchor = run[0]
+                for j in run[1:]:
+                    wrapped = j < anchor  # after the cycle end: node j is node j + N, advanced by the stride
+                    dx = forward[row, j] + (stride if wrapped else 0) - forward[row, anchor]
+                    dz = lateral[row, j] - lateral[row, anchor]
+                    add(ca.vertcat(dx, dz), -b.stance_drift_m, b.stance_drift_m)
         # no crossing: feet apart, crutch tips lateral to the feet
         add(lateral[0, :] - lateral[1, :], b.min_foot_width_m, np.inf)
         add(lateral[2, :] - lateral[0, :], b.min_crutch_foot_width_m, np.inf)
@@ -438,8 +470,8 @@ class CrutchOCP:
             add(d / ca.DM(sc[name]), 0.0, 0.0)
         T = ca.sum1(dur)
         self.T = T
-        add(stride / T - self.spec.speed_ref_m_s, -b.speed_tolerance * self.spec.speed_ref_m_s,
-            b.speed_tolerance * self.spec.speed_ref_m_s)
+        add(stride / T, (1 - b.speed_tolerance) * self.spec.speed_ref_m_s,
+            (1 + b.speed_tolerance) * self.spec.speed_ref_m_s)
 
         self.g = ca.vertcat(*g)
         self.lbg = np.concatenate(lbg)
@@ -466,6 +498,8 @@ class CrutchOCP:
         """Weighted cost: integral of the chosen terms (trapezoidal weights), each normalised by its scale."""
         spec = self.spec
         N = self.N
+        self.p_qtrack = ca.MX.sym("q_track", 31, N + 1)
+        self.p_tautrack = ca.MX.sym("tau_track", 25, N + 1)
         w_node = 0.5 * (ca.horzcat(h, 0) + ca.horzcat(0, h))  # 1 x (N+1) trapezoid weights
         w_node = w_node[:, :N] + ca.horzcat(w_node[:, N], ca.MX.zeros(1, N - 1))  # node N folds onto node 0
         parts = {}
@@ -486,40 +520,62 @@ class CrutchOCP:
                 norm = 25.0
             elif term == "track_all":
                 wq = ca.DM(spec.track_weights if spec.track_weights is not None else np.ones(31))
-                err = self.Q[:, :N] - ca.DM(spec.q_track[:N].T)
+                err = self.Q[:, :N] - self.p_qtrack[:, :N]
                 vals = ca.sum1(ca.diag(wq) @ err ** 2)
                 norm = (3 * np.pi / 180) ** 2 * 31
             elif term == "track_upper_limbs":
                 idx = list(range(17, 31))
-                err = self.Q[idx, :N] - ca.DM(spec.q_track[:N, idx].T)
+                err = self.Q[idx, :N] - self.p_qtrack[idx, :N]
                 vals = ca.sum1(err ** 2)
                 norm = (5 * np.pi / 180) ** 2 * len(idx)
             elif term == "track_torques":
                 names = self.model.coordinates[6:]
                 idx = [names.index(c) for c in LUMBAR + HIP_FLEXION]
-                err = self.phys["tau"][idx, :N] - ca.DM(spec.tau_track[:N, idx].T)
+                err = self.phys["tau"][idx, :N] - self.p_tautrack[idx, :N]
                 vals = ca.sum1(err ** 2)
                 norm = (0.02 * mass_scale) ** 2 * len(idx)
             else:  # pragma: no cover - guarded in __init__
                 raise ValueError(term)
             parts[term] = ca.mtimes(w_node, vals.T) / norm
+        self.term_names = tuple(parts)
+        self.p_weight = ca.MX.sym("weights", len(parts))
+        self.p_scale = ca.MX.sym("term_scales", len(parts))
         self.term_scales = {t: 1.0 for t in parts}
-        f = sum((spec.cost[t] * v for t, v in parts.items()), ca.MX(0)) / self.T
+        f = sum((self.p_weight[i] * parts[t] / self.p_scale[i] for i, t in enumerate(parts)), ca.MX(0)) / self.T
         return f, parts
 
+    @property
+    def p(self) -> ca.MX:
+        """All NLP parameters: prescribed knees, tracking targets, cost weights and term scales."""
+        return ca.vertcat(ca.vec(self.p_knee), ca.vec(self.p_qtrack), ca.vec(self.p_tautrack),
+                          self.p_weight, self.p_scale)
+
+    def p_value(self) -> np.ndarray:
+        """Numeric parameter vector for this problem (same order as ``p``)."""
+        N = self.N
+        knee = np.vstack([self.knees[k][row] for row in range(3) for k in KNEES])
+        qt = self.spec.q_track.T if self.spec.q_track is not None else np.zeros((31, N + 1))
+        tt = self.spec.tau_track.T if self.spec.tau_track is not None else np.zeros((25, N + 1))
+        w = [self.spec.cost[t] for t in self.term_names]
+        sc = [self.term_scales[t] for t in self.term_names]
+        return np.concatenate([knee.ravel(order="F"), qt.ravel(order="F"), tt.ravel(order="F"), w, sc])
+
+    def structure_key(self) -> str:
+        """Everything that fixes the NLP's symbolic structure (not its bounds or parameters)."""
+        m = self.model
+        segs = tuple((seg.n, tuple(sorted(seg.stance.items())), seg.knee_side) for seg in self.spec.mesh.segments)
+        return repr((m.subject.model_dump_json(), m.device.model_dump_json(), segs, self.term_names,
+                     None if self.spec.track_weights is None else tuple(np.round(self.spec.track_weights, 12))))
+
     def term_values(self, x: np.ndarray) -> dict[str, float]:
-        """Value of every cost term (time-averaged, before weights) at a scaled decision vector."""
-        fn = ca.Function("cost_terms", [self.x], [ca.vertcat(*[v / self.T for v in self.cost_parts.values()])])
-        vals = np.array(fn(x)).ravel()
+        """Value of every cost term (time-averaged, before weights and scales) at a scaled decision vector."""
+        fn = ca.Function("cost_terms", [self.x, self.p], [ca.vertcat(*[v / self.T for v in self.cost_parts.values()])])
+        vals = np.array(fn(x, self.p_value())).ravel()
         return dict(zip(self.cost_parts, vals))
 
-    def normalise_terms(self, x: np.ndarray, floor: float = 1e-8) -> dict[str, float]:
-        """Scale every cost term to 1 at ``x`` (terms of similar magnitude, as in the study); returns the scales."""
-        values = self.term_values(x)
-        self.term_scales = {t: max(abs(v), floor) for t, v in values.items()}
-        self.f = sum((self.spec.cost[t] * self.cost_parts[t] / self.term_scales[t] for t in self.cost_parts),
-                     ca.MX(0)) / self.T
-        return self.term_scales
+    def set_term_scales(self, scales: dict[str, float], floor: float = 1e-8) -> None:
+        """Divide every cost term by its scale (terms of similar magnitude, as in the study)."""
+        self.term_scales = {t: max(abs(scales.get(t, 1.0)), floor) for t in self.term_names}
 
     def _variable_bounds(self) -> None:
         """Box bounds of the scaled decision vector."""

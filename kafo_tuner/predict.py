@@ -75,9 +75,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeTrajectory
     locked_spec = ProblemSpec(build_mesh(pat, ref.cycle_s, None, mesh), None, bounds, targets.speed_m_s,
                               targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track)
     locked = ocp if knee is None or knee.is_locked else CrutchOCP(model, locked_spec, nodes)
-    scales = locked.term_values(locked.pack(ref_on_mesh))
-    ocp.term_scales = {t: max(abs(v), 1e-8) for t, v in scales.items()}
-    ocp.f = sum((spec.cost[t] * ocp.cost_parts[t] / ocp.term_scales[t] for t in ocp.cost_parts), 0) / ocp.T
+    ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
     start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, mesh, ref.cycle_s, knee)
     x0 = ocp.pack(start)

@@ -19,12 +19,12 @@ import numpy as np
 
 from .data import models_dir
 from .model import CrutchModel
-from .ocp import FORMULATION_VERSION, HIPS, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh, default_bounds
+from .ocp import FORMULATION_VERSION, HIPS, MESH_SIZES, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh, default_bounds
 from .patterns import CrutchPattern
 from .solve import solve_ocp
 from .template import balanced_guess, gait_targets, inverse_kinematics
 
-REFERENCE_MESH = "default"
+REFERENCE_MESH = "coarse"  # the reference is resampled onto the prediction mesh; coarse keeps first use to minutes
 TRACK_COST = {"track_all": 1.0, "jerk": 0.01, "torque_change": 0.01}
 HOMOTOPY = ((50.0, 50.0, 5.0), (1.0, 2.0, 0.5))  # (pelvis residual N|Nm, contact tolerance N, torque tolerance N m)
 
@@ -78,7 +78,7 @@ class ReferenceCycle:
 def reference_key(model: CrutchModel, pattern: CrutchPattern, mesh: str) -> str:
     """Content hash of everything that determines the reference."""
     payload = {"subject": model.subject.model_dump(), "device": model.device.model_dump(),
-               "pattern": pattern.name, "mesh": mesh, "formulation": FORMULATION_VERSION}
+               "pattern": pattern.name, "mesh": [mesh, list(MESH_SIZES[mesh])], "formulation": FORMULATION_VERSION}
     payload["subject"].pop("hip_capacity")  # the reference walk does not depend on it
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 

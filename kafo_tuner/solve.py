@@ -47,10 +47,14 @@ class SolveOutcome:
 class _IterationReporter(ca.Callback):
     """Forwards IPOPT iterations to a Python callable (iteration number and objective)."""
 
-    def __init__(self, nx: int, ng: int, fn: ProgressFn) -> None:
+    def __init__(self, nx: int, ng: int) -> None:
         ca.Callback.__init__(self)
-        self.nx, self.ng, self.fn, self.it = nx, ng, fn, 0
+        self.nx, self.ng, self.fn, self.it = nx, ng, None, 0
         self.construct("iteration_reporter", {})
+
+    def start(self, fn: ProgressFn | None) -> None:
+        """Route the next solve's iterations to ``fn`` (None: report nothing)."""
+        self.fn, self.it = fn, 0
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -76,11 +80,35 @@ class _IterationReporter(ca.Callback):
 
     def eval(self, arg):
         self.it += 1
+        if self.fn is None:
+            return [0]
         try:
             self.fn(self.it, {"objective": float(arg[1])})
         except Exception:  # a failing progress display must never stop the solve
             pass
         return [0]
+
+
+_SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter"]] = {}
+_MAX_CACHED = 8
+
+
+def _solver(ocp: CrutchOCP, opts: dict) -> tuple[ca.Function, "_IterationReporter"]:
+    """IPOPT solver for this problem structure, built once per process (construction takes ~1 min).
+
+    Knee settings, bounds, tracking targets and cost weights are parameters or bounds, so every
+    prediction on the same model, mesh and cost terms reuses the same solver. Its iteration
+    reporter forwards to whichever progress function the current solve was given.
+    """
+    key = ocp.structure_key() + repr(sorted((k, repr(v)) for k, v in opts.items()))
+    if key not in _SOLVERS:
+        if len(_SOLVERS) >= _MAX_CACHED:
+            _SOLVERS.pop(next(iter(_SOLVERS)))
+        reporter = _IterationReporter(ocp.x.shape[0], ocp.g.shape[0])
+        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1)
+        solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": ocp.x, "p": ocp.p, "f": ocp.f, "g": ocp.g}, full)
+        _SOLVERS[key] = (solver, reporter)
+    return _SOLVERS[key]
 
 
 def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None,
@@ -89,19 +117,15 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None
     opts = dict(IPOPT_DEFAULTS)
     opts.update(options or {})
     opts["expand"] = True
-    reporter = None
-    if progress is not None:
-        reporter = _IterationReporter(ocp.x.shape[0], ocp.g.shape[0], progress)
-        opts["iteration_callback"] = reporter
-        opts["iteration_callback_step"] = 1
     if lam_g0 is not None:
         opts["ipopt.warm_start_init_point"] = "yes"
         opts.setdefault("ipopt.warm_start_bound_push", 1e-6)
         opts.setdefault("ipopt.warm_start_mult_bound_push", 1e-6)
         opts.setdefault("ipopt.mu_init", 1e-4)
-    solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": ocp.x, "f": ocp.f, "g": ocp.g}, opts)
+    solver, reporter = _solver(ocp, opts)
+    reporter.start(progress)
     t0 = time.perf_counter()
-    args = dict(x0=x0, lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
+    args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
     if lam_g0 is not None:
         args["lam_g0"] = lam_g0
     sol = solver(**args)

@@ -7,7 +7,7 @@ import pytest
 
 from kafo_tuner.ocp import build_mesh
 from kafo_tuner.patterns import load_pattern
-from kafo_tuner.reference import ReferenceCycle, _stored_paths, reference_key
+from kafo_tuner.reference import REFERENCE_MESH, ReferenceCycle, _stored_paths, reference_key
 from kafo_tuner.template import contact_paths, gait_targets, inverse_kinematics
 
 PATTERN = load_pattern("four_point_alternating")
@@ -47,11 +47,11 @@ def test_inverse_kinematics_reaches_the_template(sci_model):
 @pytest.mark.parametrize("fixture", ["sci_model", "healthy_model"])
 def test_default_subjects_have_a_stored_reference(fixture, request):
     model = request.getfixturevalue(fixture)
-    key = reference_key(model, PATTERN, "default")
+    key = reference_key(model, PATTERN, REFERENCE_MESH)
     stored = _stored_paths(key)[0]
     assert stored.is_file(), f"missing stored reference {stored}; run python -m kafo_tuner.store_references"
     ref = ReferenceCycle.load(stored)
-    assert ref.key == key and ref.mesh == "default"
+    assert ref.key == key and ref.mesh == REFERENCE_MESH
     assert all(s.get("converged", True) for s in ref.stages)
     assert all(v > 1.0 for v in ref.hip_peak_torques_nm.values())
     tx = model.coordinate_index("pelvis_tx")
