@@ -135,7 +135,7 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         check["measures_error"] = str(err)
     infeasible = None
     if not out.converged:
-        infeasible = _infeasibility_evidence(out.status, sol, model, device, limits, knee)
+        infeasible = _infeasibility_evidence(out.status, check, device, limits, knee)
     return Prediction(
         converged=out.converged, status=out.status, iterations=out.iterations, solve_time_s=out.solve_time_s,
         time=time, q=sol.q, qd=sol.qd, qdd=sol.qdd, tau=sol.tau, grf=grf, grf_moments=moments, grf_points=points,
@@ -148,20 +148,20 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
                "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales})
 
 
-def _infeasibility_evidence(status: str, sol: Guess, model: CrutchModel, device: Device,
-                            limits: Mapping[str, float], knee: KneeTrajectory | None) -> str:
-    """Why the solver stopped, with the torques at their bounds at its last iterate."""
-    names = model.coordinates[6:]
-    at_bound = []
+def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits: Mapping[str, float],
+                            knee: KneeTrajectory | None) -> str:
+    """Why the solver stopped: the torques the last iterate's motion demands (recomputed by Pinocchio) vs their bounds."""
+    over = []
+    demand = check.get("torque_demand_nm", {})
     for k in KNEES:
-        peak = np.max(np.abs(sol.tau[:, names.index(k)]))
-        if peak >= 0.98 * device.knee_motor_peak_torque_nm:
-            at_bound.append(f"{k} torque {peak:.1f} N m at the motor limit {device.knee_motor_peak_torque_nm:g} N m")
+        need = demand.get(k, 0.0)
+        if need > device.knee_motor_peak_torque_nm:
+            over.append(f"{k} needs {need:.1f} N m, above the motor limit {device.knee_motor_peak_torque_nm:g} N m")
     for h, lim in limits.items():
-        peak = np.max(np.abs(sol.tau[:, names.index(h)]))
-        if peak >= 0.98 * lim:
-            at_bound.append(f"{h} torque {peak:.1f} N m at the hip capacity bound {lim:.1f} N m")
-    evidence = "; ".join(at_bound) if at_bound else "no torque at its bound at the last iterate"
+        need = demand.get(h, 0.0)
+        if need > lim:
+            over.append(f"{h} needs {need:.1f} N m, above the hip capacity bound {lim:.1f} N m")
+    evidence = "; ".join(over) if over else "no torque above its bound at the last iterate"
     setting = "locked knee" if knee is None else f"k_a={knee.k_a:g} deg, t_c={knee.t_c:g} s"
     return f"no feasible gait found for {setting} (IPOPT: {status}); {evidence}"
 
@@ -196,6 +196,7 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
     worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0, "knee_error_rad": 0.0,
              "swing_contact_force_n": 0.0}
     jids = {b: model.pin.getJointId(model.symbolic._wrench_joint(b)) for b in model.wrench_bodies}
+    demand: dict[str, float] = {}
     for k in range(N):
         q, qd, qdd = sol.q[k], sol.qd[k], sol.qdd[k]
         qp, vp, ap = model.to_pin(q), model.to_pin(qd), model.to_pin(qdd)
@@ -229,6 +230,9 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
             jid = jids[c]
             fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(F, M))
         tau = model.from_pin(pin.rnea(model.pin, data, qp, vp, ap, fext))
+        for name in KNEES + HIPS:
+            i = model.coordinate_index(name)
+            demand[name] = max(demand.get(name, 0.0), float(abs(tau[i])))
         worst["pelvis_residual"] = max(worst["pelvis_residual"], float(np.max(np.abs(tau[:6]))))
         worst["torque_mismatch_nm"] = max(worst["torque_mismatch_nm"], float(np.max(np.abs(tau[6:] - sol.tau[k]))))
         for j, kname in enumerate(KNEES):
@@ -236,5 +240,6 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
             worst["knee_error_rad"] = max(worst["knee_error_rad"], float(abs(q[col] - knee_target[kname][k])))
     result = {k: round(v, 9) for k, v in worst.items()}
     result["limits"] = dict(CHECK_LIMITS)
+    result["torque_demand_nm"] = {k: round(v, 3) for k, v in demand.items()}
     result["passed"] = all(worst[k] <= CHECK_LIMITS[k] for k in CHECK_LIMITS)
     return result

@@ -121,4 +121,6 @@ def test_motor_too_weak_is_reported_not_raised(sci_subject, locked):
     pred = predict(sci_subject, weak, knee=KneeTrajectory(k_a=50), mesh="coarse", warm_start=locked,
                    ipopt_options={"ipopt.max_iter": 150})
     assert not pred.converged and not pred.usable
-    assert pred.infeasible_reason and "knee_angle" in pred.infeasible_reason and "motor limit" in pred.infeasible_reason
+    assert pred.infeasible_reason and "knee_angle" in pred.infeasible_reason and "above the motor limit" in pred.infeasible_reason
+    # the evidence is the torque the motion demands, recomputed independently with Pinocchio
+    assert max(pred.check["torque_demand_nm"][k] for k in KNEES) > 1.0
