@@ -1,0 +1,75 @@
+"""Service configuration from environment variables (documented in the README)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from kafo_tuner.results_store import default_cache_dir
+
+
+def _data_home() -> Path:
+    return Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share") / "kafo-tuner"
+
+
+def default_database_url() -> str:
+    """SQLite file under the user's data directory."""
+    return f"sqlite:///{_data_home() / 'jobs.db'}"
+
+
+def _int_env(name: str, default: int, minimum: int = 0) -> int:
+    raw = os.environ.get(name)
+    if raw is None or raw.strip() == "":
+        return default
+    try:
+        value = int(raw)
+    except ValueError:
+        raise ValueError(f"{name}={raw!r}: expected an integer") from None
+    if value < minimum:
+        raise ValueError(f"{name}={value}: must be at least {minimum}")
+    return value
+
+
+def _float_env(name: str, default: float) -> float:
+    raw = os.environ.get(name)
+    if raw is None or raw.strip() == "":
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"{name}={raw!r}: expected a number of seconds") from None
+    if not value > 0:
+        raise ValueError(f"{name}={value}: must be positive")
+    return value
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Where jobs are kept, where predictions run, where results are cached."""
+
+    database_url: str = field(default_factory=default_database_url)
+    dask_scheduler: str | None = None
+    cache_dir: Path = field(default_factory=default_cache_dir)
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    concurrent_jobs: int = 1
+    lease_s: float = 30.0
+    poll_s: float = 1.0
+
+    @classmethod
+    def from_env(cls) -> "Settings":
+        """Read KAFO_DATABASE_URL, KAFO_DASK_SCHEDULER, KAFO_CACHE_DIR, KAFO_WORKERS, KAFO_CONCURRENT_JOBS,
+        KAFO_JOB_LEASE_S."""
+        return cls(
+            database_url=os.environ.get("KAFO_DATABASE_URL") or default_database_url(),
+            dask_scheduler=os.environ.get("KAFO_DASK_SCHEDULER") or None,
+            cache_dir=default_cache_dir(),
+            workers=_int_env("KAFO_WORKERS", os.cpu_count() or 1, minimum=0),
+            concurrent_jobs=_int_env("KAFO_CONCURRENT_JOBS", 1, minimum=1),
+            lease_s=_float_env("KAFO_JOB_LEASE_S", 30.0),
+        )
+
+    @property
+    def runs_jobs(self) -> bool:
+        """False for an API-only instance (KAFO_WORKERS=0 and no Dask scheduler)."""
+        return self.workers > 0 or bool(self.dask_scheduler)

@@ -1,0 +1,237 @@
+"""Routes under /v1: sweeps as jobs, their results, figures and files, health."""
+
+from __future__ import annotations
+
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Body, HTTPException, Path as PathParam, Query, Request, Response
+from fastapi.responses import JSONResponse
+
+from kafo_tuner import __version__
+from kafo_tuner.patterns import available_patterns
+from kafo_tuner.results_store import ResultStore
+from kafo_tuner.subject import Device, Subject
+from kafo_tuner.sweep import KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepResult, expand_grid
+
+from .jobs import Job, JobStore
+from .schemas import (ErrorBody, FigureSet, Health, JobCreated, JobLinks, JobList, JobStatus, JobSummary,
+                      Progress, SweepRequest, ValidationReport, iso)
+
+router = APIRouter(prefix="/v1")
+
+NOT_FOUND = {404: {"model": ErrorBody, "description": "No such job or setting."}}
+NOT_READY = {409: {"model": ErrorBody, "description": "The job has no results yet (or none for this setting)."}}
+JobId = Annotated[str, PathParam(description="Job id returned by POST /v1/sweeps.",
+                                 examples=["3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10"])]
+Label = Annotated[str, PathParam(description="'baseline' (locked knee) or the setting's grid index (0, 1, ...).",
+                                 examples=["baseline", "0"])]
+
+SWEEP_EXAMPLES = {
+    "k_a sweep": {"summary": "Maximum knee flexion 20-50 deg (the study's sweep)", "value": {
+        "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male", "hip_capacity": 0.8},
+        "device": {"knee_motor_peak_torque_nm": 34.0}, "grid": {"k_a": [20, 30, 40, 50]},
+        "pattern": "four_point_alternating", "mesh": "default"}},
+    "two parameters": {"summary": "k_a x t_c, coarse mesh for a quick look", "value": {
+        "subject": {"mass_kg": 54.0, "height_m": 1.62, "sex": "female"}, "grid": {"k_a": [30, 40], "t_c": [0.6, 0.7]},
+        "mesh": "coarse"}},
+    "invalid": {"summary": "Refused with 422: knee phase not monotonic", "value": {
+        "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}, "grid": {"k_a": [30], "k_s": [3.0]}}},
+}
+
+
+# ---------------------------------------------------------------------------- helpers
+
+def _store(request: Request) -> JobStore:
+    return request.app.state.store
+
+
+def _results(request: Request) -> ResultStore:
+    return ResultStore(request.app.state.settings.cache_dir)
+
+
+def _links(job_id: str) -> JobLinks:
+    base = f"/v1/sweeps/{job_id}"
+    return JobLinks(self=base, cancel=f"{base}/cancel", figures=f"{base}/figures", page=f"/?job={job_id}")
+
+
+def _summary_fields(job: Job) -> dict[str, Any]:
+    progress = Progress(done=job.done, total=job.total, current=job.current)
+    return {"id": job.id, "status": job.status, "progress": progress,
+            "error": job.error, "attempts": job.attempts, "cancel_requested": job.cancel_requested,
+            "created_at": iso(job.created_at), "started_at": iso(job.started_at), "finished_at": iso(job.finished_at),
+            "links": _links(job.id)}
+
+
+def _job_or_404(request: Request, job_id: str) -> Job:
+    job = _store(request).get(job_id)
+    if job is None:
+        raise HTTPException(404, f"no sweep job with id {job_id!r}")
+    return job
+
+
+def _result_or_409(job: Job) -> SweepResult:
+    if job.result is None:
+        raise HTTPException(409, f"sweep job {job.id} is {job.status}: no results yet")
+    return SweepResult.model_validate(job.result)
+
+
+def _setting(result: SweepResult, label: str) -> Any:
+    try:
+        return result.find(label)
+    except KeyError as exc:
+        raise HTTPException(404, str(exc.args[0])) from None
+
+
+def _prediction(request: Request, result: SweepResult, label: str) -> tuple[Any, Any]:
+    setting = _setting(result, label)
+    if setting.prediction_id is None or setting.status in ("invalid", "failed", "cancelled"):
+        raise HTTPException(409, f"setting {setting.label!r} has no prediction ({setting.status})")
+    pred = _results(request).load_prediction(setting.prediction_id)
+    if pred is None:
+        raise HTTPException(410, f"prediction {setting.prediction_id} of {setting.label!r} is no longer in the "
+                                 "results cache; submit the sweep again to recompute it")
+    return setting, pred
+
+
+@lru_cache(maxsize=8)
+def _model(subject_json: str, device_json: str) -> Any:
+    from kafo_tuner.model import build_model
+
+    return build_model(Subject.model_validate_json(subject_json), Device.model_validate_json(device_json))
+
+
+# ---------------------------------------------------------------------------- sweeps
+
+@router.post("/sweeps", status_code=202, response_model=JobCreated, tags=["sweeps"],
+             summary="Submit a sweep of knee settings",
+             responses={202: {"description": "Queued; poll the job's URL."}, 422: {"description": (
+                 "Invalid input: the body names the field (loc) and the rule (msg).")}})
+def submit_sweep(request: Request, response: Response,
+                 body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> JobCreated:
+    """Queue a sweep: the locked-knee baseline, then one prediction per setting of the grid."""
+    job = _store(request).create(body.model_dump(mode="json"), total=body.total_predictions)
+    manager = request.app.state.manager
+    if manager is not None:
+        manager.notify()
+    url = f"/v1/sweeps/{job.id}"
+    response.headers["Location"] = url
+    return JobCreated(id=job.id, status=job.status, url=url, progress=Progress(done=0, total=job.total),
+                      links=_links(job.id))
+
+
+@router.post("/sweeps/validate", response_model=ValidationReport, tags=["sweeps"],
+             summary="Check a sweep request without submitting it",
+             responses={422: {"description": "What is wrong, per field."}})
+def validate_sweep(body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> ValidationReport:
+    """The same checks as POST /v1/sweeps; nothing is queued."""
+    labels = [p.label for p in expand_grid(body.grid)]
+    return ValidationReport(settings=len(labels), predictions=len(labels) + 1, labels=labels)
+
+
+@router.get("/sweeps", response_model=JobList, tags=["sweeps"], summary="List sweep jobs, newest first")
+def list_sweeps(request: Request,
+                status: Annotated[Literal["queued", "running", "done", "failed", "cancelled"] | None,
+                                  Query(description="Only jobs with this status.")] = None,
+                limit: Annotated[int, Query(ge=1, le=200)] = 50,
+                offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
+    """A page of jobs without their requests and results."""
+    jobs, total = _store(request).list(status, limit, offset)
+    return JobList(items=[JobSummary(**_summary_fields(j)) for j in jobs], total=total, limit=limit, offset=offset)
+
+
+@router.get("/sweeps/{job_id}", response_model=JobStatus, tags=["sweeps"], responses=NOT_FOUND,
+            summary="Status, progress and (when done) results of a sweep")
+def get_sweep(request: Request, job_id: JobId) -> JobStatus:
+    """The job: status, progress {done, total}, the request, and the results once done."""
+    job = _job_or_404(request, job_id)
+    return JobStatus(**_summary_fields(job), request=job.request,
+                     result=None if job.result is None else SweepResult.model_validate(job.result))
+
+
+@router.post("/sweeps/{job_id}/cancel", status_code=202, response_model=JobStatus, tags=["sweeps"],
+             responses=NOT_FOUND, summary="Cancel a sweep")
+def cancel_sweep(request: Request, job_id: JobId) -> JobStatus:
+    """A queued job is cancelled at once; a running one stops its solves and ends 'cancelled'."""
+    _job_or_404(request, job_id)
+    job = _store(request).request_cancel(job_id)
+    assert job is not None
+    return JobStatus(**_summary_fields(job), request=job.request,
+                     result=None if job.result is None else SweepResult.model_validate(job.result))
+
+
+# ---------------------------------------------------------------------------- results
+
+@router.get("/sweeps/{job_id}/figures", response_model=FigureSet, tags=["results"],
+            responses={**NOT_FOUND, **NOT_READY}, summary="Dashboard figures of a sweep (Plotly JSON)")
+def sweep_figures(request: Request, job_id: JobId) -> FigureSet:
+    """Measures against the swept parameter, change against locked knee, motor peak torque."""
+    from kafo_tuner.dashboard import figure_json, summary_figures
+
+    result = _result_or_409(_job_or_404(request, job_id))
+    return FigureSet(figures={k: figure_json(v) for k, v in summary_figures(result).items()})
+
+
+@router.get("/sweeps/{job_id}/predictions/{label}/figures", response_model=FigureSet, tags=["results"],
+            responses={**NOT_FOUND, **NOT_READY, 410: {"model": ErrorBody}},
+            summary="Figures of one prediction (Plotly JSON)")
+def prediction_figures(request: Request, job_id: JobId, label: Label) -> FigureSet:
+    """Joint angles, ground reactions, knee torque against its limit, 3D stick-figure animation."""
+    from kafo_tuner.dashboard import figure_json
+    from kafo_tuner.dashboard import prediction_figures as build
+
+    result = _result_or_409(_job_or_404(request, job_id))
+    setting, pred = _prediction(request, result, label)
+    model = _model(result.subject.model_dump_json(), result.device.model_dump_json())
+    return FigureSet(figures={k: figure_json(v) for k, v in build(pred, model, setting.label).items()})
+
+
+MEDIA = {"json": "application/json", "mot": "text/plain", "sto": "text/plain"}
+
+
+@router.get("/sweeps/{job_id}/predictions/{label}/files/{fmt}", tags=["results"],
+            responses={**NOT_FOUND, **NOT_READY, 410: {"model": ErrorBody},
+                       200: {"content": {"application/json": {}, "text/plain": {}},
+                             "description": "json: the whole prediction; mot: coordinates (OpenSim motion); "
+                                            "sto: torques and ground reactions (OpenSim storage)."}},
+            summary="A prediction's files: .mot, .sto or JSON")
+def prediction_file(request: Request, job_id: JobId, label: Label,
+                    fmt: Annotated[Literal["json", "mot", "sto"], PathParam(description="File kind.")]) -> Response:
+    """Download one prediction of the sweep."""
+    result = _result_or_409(_job_or_404(request, job_id))
+    setting, pred = _prediction(request, result, label)
+    stem = "locked" if setting.index is None else f"setting_{setting.index}"
+    headers = {"Content-Disposition": f'attachment; filename="{stem}.{fmt}"'}
+    if fmt == "json":
+        return JSONResponse(pred.to_dict(), headers=headers)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{stem}.{fmt}"
+        (pred.write_mot if fmt == "mot" else pred.write_sto)(str(path))
+        text = path.read_text(encoding="utf-8")
+    return Response(text, media_type=MEDIA[fmt], headers=headers)
+
+
+# ---------------------------------------------------------------------------- service
+
+@router.get("/health", response_model=Health, tags=["service"], summary="Service health")
+def health(request: Request) -> Health:
+    """Database reachable, prediction engine importable, where jobs run, job counts."""
+    store = _store(request)
+    settings = request.app.state.settings
+    db_ok = store.ping()
+    try:
+        from kafo_tuner import predict  # noqa: F401  type: ignore[attr-defined]
+
+        engine = True
+    except ImportError:
+        engine = False
+    manager = request.app.state.manager
+    ok = db_ok and engine and (manager is None or manager.runner_error is None)
+    return Health(status="ok" if ok else "degraded", version=__version__, database="ok" if db_ok else "unreachable",
+                  engine_available=engine, runs_jobs=manager is not None, workers=settings.workers,
+                  scheduler=settings.dask_scheduler, jobs=store.counts() if db_ok else {},
+                  max_grid_settings=MAX_SETTINGS, patterns=available_patterns(), meshes=list(MESHES),
+                  knee_defaults=KNEE_DEFAULTS)
+

@@ -1,0 +1,206 @@
+"""Request and response bodies of the REST API (pydantic; they make the OpenAPI schema)."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from kafo_tuner.knee import KneeTrajectory
+from kafo_tuner.patterns import available_patterns
+from kafo_tuner.subject import Device, Subject
+from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepGrid, SweepResult,
+                              Thresholds, require_valid)
+
+JobStatusName = Literal["queued", "running", "done", "failed", "cancelled"]
+
+
+def _knee_error(params: dict[str, float]) -> str | None:
+    try:
+        KneeTrajectory(**params)
+    except ValidationError as err:
+        return "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
+    return None
+
+
+class StrictSweepGrid(SweepGrid):
+    """A grid whose every setting must be a valid knee trajectory (the API refuses, not reports)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, json_schema_extra={
+        "description": (f"Values to try per knee-trajectory parameter (Cartesian product, at most {MAX_SETTINGS} "
+                        f"settings). Omitted parameters keep their default: k_a {KNEE_DEFAULTS['k_a']:g} deg, "
+                        f"k_s {KNEE_DEFAULTS['k_s']:g}, k_w {KNEE_DEFAULTS['k_w']:g}, t_c {KNEE_DEFAULTS['t_c']:g} s. "
+                        "Every combination must keep the knee phase monotonic (one flexion peak)."),
+        "examples": [{"k_a": [20, 30, 40, 50]}, {"k_a": [30, 40], "t_c": [0.6, 0.7]}]})
+
+    @field_validator("k_a", "t_c")
+    @classmethod
+    def _each_value(cls, values: list[float] | None, info: Any) -> list[float] | None:
+        for i, v in enumerate(values or []):
+            error = _knee_error({**KNEE_DEFAULTS, info.field_name: v})
+            if error:
+                raise ValueError(f"value {i} ({v:g}) is not allowed: {error}")
+        return values
+
+    @model_validator(mode="after")
+    def _every_setting_valid(self) -> "StrictSweepGrid":
+        require_valid(self)
+        return self
+
+
+class SweepRequest(BaseModel):
+    """What to predict: the patient, the devices, the knee settings to try and the crutch pattern."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male", "hip_capacity": 0.8},
+        "device": {"knee_motor_peak_torque_nm": 34.0},
+        "grid": {"k_a": [20, 30, 40, 50]},
+        "pattern": DEFAULT_PATTERN, "mesh": "default"}]})
+
+    subject: Subject
+    device: Device = Field(default_factory=Device, description="Orthosis and crutches; defaults for omitted fields.")
+    grid: StrictSweepGrid
+    pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
+                         json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
+    mesh: Literal["default", "coarse"] = Field(
+        "default", description="Collocation mesh: 'default', or 'coarse' (fast, less accurate preview).")
+    thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
+
+    @field_validator("pattern")
+    @classmethod
+    def _known_pattern(cls, value: str) -> str:
+        known = available_patterns()
+        if value not in known:
+            raise ValueError(f"unknown crutch pattern {value!r}; known patterns: {', '.join(known)}")
+        return value
+
+    @property
+    def total_predictions(self) -> int:
+        """Locked-knee baseline plus one per setting."""
+        return 1 + self.grid.size
+
+
+class Progress(BaseModel):
+    """Predictions finished of those to do (the locked-knee baseline counts as one)."""
+
+    done: int = Field(..., ge=0)
+    total: int = Field(..., ge=0)
+    current: str | None = Field(None, description="What is being solved now.")
+
+
+class JobLinks(BaseModel):
+    """Where to find the job's parts."""
+
+    self: str
+    cancel: str
+    figures: str
+    page: str = Field(..., description="The web dashboard of this job.")
+
+
+class JobCreated(BaseModel):
+    """Answer to a submitted sweep."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": "3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10", "status": "queued",
+        "url": "/v1/sweeps/3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10", "progress": {"done": 0, "total": 5},
+        "links": {"self": "/v1/sweeps/3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10",
+                  "cancel": "/v1/sweeps/3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10/cancel",
+                  "figures": "/v1/sweeps/3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10/figures",
+                  "page": "/?job=3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10"}}]})
+
+    id: str
+    status: JobStatusName
+    url: str
+    progress: Progress
+    links: JobLinks
+
+
+class JobSummary(BaseModel):
+    """A job without its request and results."""
+
+    id: str
+    status: JobStatusName
+    progress: Progress
+    error: str | None = Field(None, description="Why the job failed or was cancelled.")
+    attempts: int = Field(..., description="Times a service instance started it (more than 1 after a restart).")
+    cancel_requested: bool
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    links: JobLinks
+
+
+class JobStatus(JobSummary):
+    """A job with its request and, once done, its results."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": "3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10", "status": "running",
+        "progress": {"done": 2, "total": 5, "current": "k_a=30 deg"}, "error": None, "attempts": 1,
+        "cancel_requested": False, "created_at": "2025-01-01T10:00:00Z", "started_at": "2025-01-01T10:00:01Z",
+        "finished_at": None, "links": {"self": "/v1/sweeps/3f1c…", "cancel": "/v1/sweeps/3f1c…/cancel",
+                                       "figures": "/v1/sweeps/3f1c…/figures", "page": "/?job=3f1c…"},
+        "request": {"subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}, "grid": {"k_a": [20, 30]}},
+        "result": None}]})
+
+    request: dict[str, Any]
+    result: SweepResult | None = Field(None, description="Present when status is 'done' (partial if cancelled).")
+
+
+class JobList(BaseModel):
+    """A page of jobs, newest first."""
+
+    items: list[JobSummary]
+    total: int
+    limit: int
+    offset: int
+
+
+class ValidationReport(BaseModel):
+    """A request that would be accepted."""
+
+    valid: Literal[True] = True
+    settings: int = Field(..., description="Number of knee settings in the grid.")
+    predictions: int = Field(..., description="Settings plus the locked-knee baseline.")
+    labels: list[str]
+
+
+class FigureSet(BaseModel):
+    """Plotly figures as JSON (``Plotly.newPlot(div, fig.data, fig.layout)``)."""
+
+    figures: dict[str, dict[str, Any]]
+
+
+class Health(BaseModel):
+    """Is the service able to take and run jobs."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "status": "ok", "version": "0.1.0", "database": "ok", "engine_available": True, "runs_jobs": True,
+        "workers": 2, "scheduler": None, "jobs": {"queued": 0, "running": 1, "done": 3, "failed": 0,
+                                                   "cancelled": 0},
+        "max_grid_settings": MAX_SETTINGS, "patterns": ["four_point_alternating"], "meshes": list(MESHES),
+        "knee_defaults": KNEE_DEFAULTS}]})
+
+    status: Literal["ok", "degraded"]
+    version: str
+    database: Literal["ok", "unreachable"]
+    engine_available: bool = Field(..., description="The prediction engine can be imported.")
+    runs_jobs: bool = Field(..., description="False for an API-only instance (KAFO_WORKERS=0, no scheduler).")
+    workers: int
+    scheduler: str | None
+    jobs: dict[str, int]
+    max_grid_settings: int
+    patterns: list[str]
+    meshes: list[str]
+    knee_defaults: dict[str, float] = Field(..., description="Values used for knee parameters left out of a grid.")
+
+
+class ErrorBody(BaseModel):
+    """An error that is not a validation error."""
+
+    detail: str
+
+
+def iso(dt: datetime | None) -> datetime | None:
+    """Stored naive UTC as an aware datetime."""
+    return None if dt is None else dt.replace(tzinfo=timezone.utc)

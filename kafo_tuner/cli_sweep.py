@@ -1,0 +1,138 @@
+"""``kafo-tuner sweep``: a headless sweep of knee settings, written as JSON, CSV and an HTML dashboard."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from .cli import EXIT_FAILED, _add_subject_args, subject_and_device
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``sweep`` sub-command."""
+    p = subparsers.add_parser(
+        "sweep", help="predict the locked knee and every knee setting of a grid; write results and a dashboard",
+        description="Predict locked-knee walking, then walking for every combination of the given knee-trajectory "
+                    "values (parameters not given keep their defaults). Writes sweep.json, sweep.csv and "
+                    "dashboard.html (self-contained) to --out.")
+    _add_subject_args(p)
+    k = p.add_argument_group("knee settings (lists of values; the grid is their product)")
+    k.add_argument("--ka", type=float, nargs="+", default=None, metavar="DEG",
+                   help="maximum knee flexion k_a, degrees (default 20 30 40 50)")
+    k.add_argument("--ks", type=float, nargs="+", default=None, metavar="K_S", help="peak displacement k_s")
+    k.add_argument("--kw", type=float, nargs="+", default=None, metavar="K_W", help="peak width k_w")
+    k.add_argument("--tc", type=float, nargs="+", default=None, metavar="SEC", help="flexion-extension time t_c, s")
+    p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern (default four_point_alternating)")
+    p.add_argument("--mesh", default="default", choices=("default", "coarse"), help="collocation mesh (coarse = fast)")
+    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
+    p.add_argument("--cache-dir", default=None, help="results cache (default KAFO_CACHE_DIR or ~/.cache/kafo-tuner)")
+    p.add_argument("--min-clearance", type=float, default=2.0, metavar="CM",
+                   help="warn below this foot clearance, cm (default 2)")
+    p.add_argument("--no-files", action="store_true", help="do not write each prediction's .mot/.sto")
+    p.set_defaults(func=cmd_sweep)
+
+
+class ProgressBar:
+    """A one-line text progress bar on a terminal, plain lines otherwise."""
+
+    def __init__(self, stream: TextIO = sys.stderr, width: int = 30) -> None:
+        self.stream, self.width = stream, width
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.started = time.monotonic()
+
+    def __call__(self, event) -> None:
+        """Redraw for a ``SweepEvent``."""
+        frac = event.done / max(1, event.total)
+        bar = "#" * round(frac * self.width) + "-" * (self.width - round(frac * self.width))
+        elapsed = time.monotonic() - self.started
+        if event.kind == "finished":
+            s = event.setting
+            note = f"{s.label}: {s.status}" + (f", {len(s.warnings)} warning(s)" if s.warnings else "")
+            note += " (cached)" if s.from_cache else ""
+        elif event.kind == "started":
+            note = f"solving {event.label}"
+        else:
+            note = f"solving {event.label}, iteration {event.iteration}"
+        line = f"[{bar}] {event.done}/{event.total} predictions {elapsed:5.0f} s  {note}"
+        if self.tty:
+            self.stream.write("\r" + line[:118].ljust(118))
+            if event.kind == "finished" and event.done == event.total:
+                self.stream.write("\n")
+        elif event.kind != "iteration":
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Validate, sweep, write the files, print the recommendation."""
+    from .dashboard import dashboard_html
+    from .model import build_model
+    from .patterns import load_pattern
+    from .results_store import ResultStore
+    from .sweep import SweepGrid, Thresholds, make_runner, require_valid, sweep, write_csv
+
+    subject, device = subject_and_device(args)
+    given = {"k_a": args.ka, "k_s": args.ks, "k_w": args.kw, "t_c": args.tc}
+    grid = SweepGrid.model_validate({k: v for k, v in given.items() if v is not None} or {"k_a": [20, 30, 40, 50]})
+    require_valid(grid)
+    load_pattern(args.pattern)  # ValueError listing the known patterns
+    if args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be at least 1")
+    thresholds = Thresholds(clearance_min_m=args.min_clearance / 100.0)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.cache_dir:
+        os.environ["KAFO_CACHE_DIR"] = str(Path(args.cache_dir).expanduser())  # references and workers too
+    store = ResultStore()
+    runner = make_runner(args.workers, args.scheduler)
+    print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}, "
+          + (f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)")
+          + f"; cache {store.root}", file=sys.stderr)
+    try:
+        result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
+                       runner=runner, store=store, thresholds=thresholds)
+    finally:
+        if hasattr(runner, "close"):
+            runner.close()
+    (out / "sweep.json").write_text(json.dumps(result.model_dump(mode="json"), indent=1), encoding="utf-8")
+    write_csv(result, out / "sweep.csv")
+    predictions = {}
+    for s in [result.baseline, *result.settings]:
+        if s.prediction_id and s.status in ("solved", "not_converged", "infeasible"):
+            pred = store.load_prediction(s.prediction_id)
+            if pred is not None:
+                predictions[s.label] = pred
+    if not args.no_files and predictions:
+        folder = out / "predictions"
+        folder.mkdir(exist_ok=True)
+        for s in [result.baseline, *result.settings]:
+            if s.label in predictions:
+                stem = "locked" if s.index is None else f"setting_{s.index}"
+                predictions[s.label].write_mot(str(folder / f"{stem}.mot"))
+                predictions[s.label].write_sto(str(folder / f"{stem}.sto"))
+    (out / "dashboard.html").write_text(dashboard_html(result, predictions, build_model(subject, device)),
+                                        encoding="utf-8")
+    _print_summary(result)
+    print(f"wrote {out / 'sweep.json'}, {out / 'sweep.csv'}, {out / 'dashboard.html'}")
+    return 0 if predictions else EXIT_FAILED
+
+
+def _print_summary(result) -> None:
+    print(f"{'setting':<28}{'status':<15}{'clear R/L cm':>14}{'stride m':>10}{'cad /min':>10}"
+          f"{'hipROM R/L':>13}{'knee Nm':>9}  warnings")
+    for s in [result.baseline, *result.settings]:
+        m = s.measures
+        vals = (f"{100 * m.foot_clearance_m.right:6.1f}/{100 * m.foot_clearance_m.left:<5.1f}{m.stride_length_m:>10.3f}"
+                f"{m.cadence_steps_per_min:>10.1f}{m.hip_flexion_rom_deg.right:>7.1f}/{m.hip_flexion_rom_deg.left:<5.1f}"
+                if m else f"{'-':>14}{'-':>10}{'-':>10}{'-':>13}")
+        peak = f"{s.knee_peak_torque_nm:9.1f}" if s.knee_peak_torque_nm is not None else f"{'-':>9}"
+        print(f"{s.label:<28}{s.status:<15}{vals}{peak}  {'; '.join(w.message for w in s.warnings)}")
+    rec = result.recommendation
+    print(f"\nrecommendation: {rec.label or 'none'} — {rec.reason}\nrule: {rec.rule}")

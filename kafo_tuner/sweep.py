@@ -1,0 +1,782 @@
+"""Sweep of knee-trajectory settings: locked-knee baseline, one warm-started prediction per setting.
+
+``sweep(subject, device, {"k_a": [20, 30, 40, 50]})`` solves the locked knee first, then every
+setting of the grid (the Cartesian product of the given values; parameters not given keep their
+defaults), each warm-started from the nearest setting already solved. Every setting gets its
+clinical measures, their change against the locked knee, the knee motor's peak torque, warnings,
+and the sweep ends with a recommendation and the rule that chose it (``RULE``).
+
+The same trajectory is applied to both legs: ``predict`` takes one ``KneeTrajectory``.
+
+Predictions are stored by content hash (``results_store``): a request solved before is read back,
+not solved again. Work runs in the calling process by default, in worker processes with
+``PoolRunner(n)`` or on a Dask distributed cluster with ``DaskRunner(address)``, one prediction
+per task.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import itertools
+import math
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Literal, Mapping, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .knee import KneeTrajectory
+from .measures import ClinicalMeasures
+from .results_store import ResultStore, engine_version, request_key
+from .subject import Device, Subject
+
+PARAMETERS: tuple[str, ...] = ("k_a", "k_s", "k_w", "t_c")
+MAX_SETTINGS = 48
+DEFAULT_PATTERN = "four_point_alternating"
+MESHES = ("default", "coarse")
+BASELINE_LABEL = "locked"
+# k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
+KNEE_DEFAULTS: dict[str, float] = {"k_a": 30.0, **{p: float(KneeTrajectory.model_fields[p].default)
+                                                   for p in ("k_s", "k_w", "t_c")}}
+# Distances between settings (for choosing warm starts) in these units of each parameter.
+_DISTANCE_SCALE = {"k_a": 10.0, "k_s": 0.1, "k_w": 0.1, "t_c": 0.1}
+_UNITS = {"k_a": "deg", "k_s": "", "k_w": "", "t_c": "s"}
+
+RULE = (
+    "A setting is eligible if its prediction converged, is feasible for the motor and the hips, passed the "
+    "dynamic-consistency check, keeps the knee motor's peak torque below {motor_pct:.0f} % of its limit and "
+    "keeps both foot clearances at or above {clearance_cm:.1f} cm. Its score is the mean of four percentage "
+    "changes against the locked knee: the lower of the two foot clearances, stride length, cadence, and the "
+    "mean of right and left hip flexion range of motion. The eligible setting with the highest score is "
+    "recommended; if no eligible setting scores above 0 %, keep the knee locked.")
+
+
+# ============================================================================ inputs
+
+class SweepGrid(BaseModel):
+    """Values to try per knee-trajectory parameter; omitted parameters keep their default value."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False,
+                              json_schema_extra={"examples": [{"k_a": [20, 30, 40, 50]},
+                                                              {"k_a": [30, 40], "t_c": [0.6, 0.7]}]})
+
+    k_a: list[float] | None = Field(None, max_length=MAX_SETTINGS,
+                                    description="Maximum knee flexion values, degrees (0 to 90; 30 if omitted).")
+    k_s: list[float] | None = Field(None, max_length=MAX_SETTINGS,
+                                    description=f"Peak displacement values (default {KNEE_DEFAULTS['k_s']}).")
+    k_w: list[float] | None = Field(None, max_length=MAX_SETTINGS,
+                                    description=f"Peak width values (default {KNEE_DEFAULTS['k_w']}).")
+    t_c: list[float] | None = Field(None, max_length=MAX_SETTINGS,
+                                    description=f"Flexion-extension durations, s (default {KNEE_DEFAULTS['t_c']}).")
+
+    @field_validator(*PARAMETERS)
+    @classmethod
+    def _non_empty_distinct(cls, values: list[float] | None) -> list[float] | None:
+        if values is None:
+            return None
+        if not values:
+            raise ValueError("list is empty: give at least one value or leave the parameter out")
+        if len(set(values)) != len(values):
+            dup = sorted({v for v in values if values.count(v) > 1})
+            raise ValueError(f"values must be distinct, {', '.join(f'{v:g}' for v in dup)} given more than once")
+        return values
+
+    @model_validator(mode="after")
+    def _size(self) -> "SweepGrid":
+        given = [p for p in PARAMETERS if getattr(self, p) is not None]
+        if not given:
+            raise ValueError(f"grid is empty: give a list of values for at least one of {', '.join(PARAMETERS)}")
+        n = math.prod(len(getattr(self, p)) for p in given)
+        if n > MAX_SETTINGS:
+            raise ValueError(f"grid has {n} settings (product of the list lengths); at most {MAX_SETTINGS} allowed")
+        return self
+
+    def values(self) -> dict[str, list[float]]:
+        """Every parameter's values, defaults filled in for omitted ones."""
+        return {p: list(getattr(self, p)) if getattr(self, p) is not None else [float(KNEE_DEFAULTS[p])]
+                for p in PARAMETERS}
+
+    @property
+    def swept(self) -> list[str]:
+        """Parameters that take more than one value (all given ones if none does)."""
+        given = [p for p in PARAMETERS if getattr(self, p) is not None]
+        multi = [p for p in given if len(getattr(self, p)) > 1]
+        return multi or given
+
+    @property
+    def size(self) -> int:
+        """Number of settings."""
+        return math.prod(len(v) for v in self.values().values())
+
+
+@dataclass(frozen=True)
+class PlannedSetting:
+    """One grid point: its parameters and either a valid trajectory or the reason it is invalid."""
+
+    index: int
+    label: str
+    parameters: dict[str, float]
+    knee: KneeTrajectory | None
+    error: str | None
+
+
+def _fmt(p: str, v: float) -> str:
+    return f"{p}={v:g}{' ' + _UNITS[p] if _UNITS[p] else ''}"
+
+
+def _validation_message(err: ValidationError) -> str:
+    return "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
+
+
+def expand_grid(grid: SweepGrid | Mapping[str, Iterable[float]]) -> list[PlannedSetting]:
+    """The grid's settings in order (last parameter fastest), invalid ones carrying their reason."""
+    grid = grid if isinstance(grid, SweepGrid) else SweepGrid.model_validate(
+        {k: list(v) for k, v in dict(grid).items()})
+    values, swept = grid.values(), grid.swept
+    out = []
+    for index, combo in enumerate(itertools.product(*(values[p] for p in PARAMETERS))):
+        params = dict(zip(PARAMETERS, (float(v) for v in combo)))
+        label = ", ".join(_fmt(p, params[p]) for p in swept)
+        try:
+            out.append(PlannedSetting(index, label, params, KneeTrajectory(**params), None))
+        except ValidationError as err:
+            out.append(PlannedSetting(index, label, params, None, _validation_message(err)))
+    return out
+
+
+def require_valid(grid: SweepGrid | Mapping[str, Iterable[float]]) -> list[PlannedSetting]:
+    """The grid's settings; ValueError naming the rule if any setting is not a valid trajectory."""
+    plans = expand_grid(grid)
+    bad = [p for p in plans if p.error]
+    if bad:
+        by_reason: dict[str, list[str]] = {}
+        for p in bad:
+            by_reason.setdefault(str(p.error), []).append(p.label)
+        parts = []
+        for reason, labels in list(by_reason.items())[:3]:
+            shown = ", ".join(labels[:3]) + (f" and {len(labels) - 3} more" if len(labels) > 3 else "")
+            parts.append(f"{reason} (settings {shown})")
+        raise ValueError(f"{len(bad)} of {len(plans)} settings are not valid knee trajectories: " + "; ".join(parts))
+    return plans
+
+
+class Thresholds(BaseModel):
+    """Warning thresholds (do not change predictions, only how they are judged)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    clearance_min_m: float = Field(0.02, ge=0.0, le=0.2,
+                                   description="Warn when a foot clearance is below this, m (default 0.02).")
+    motor_limit_fraction: float = Field(0.98, gt=0.0, le=1.0,
+                                        description="Warn when the knee motor's peak reaches this fraction of "
+                                                    "its limit (default 0.98).")
+
+
+# ============================================================================ results
+
+class SweepWarning(BaseModel):
+    """A finding the physiotherapist must see next to the setting."""
+
+    code: Literal["invalid_setting", "solve_failed", "not_converged", "infeasible", "check_failed",
+                  "motor_at_limit", "low_clearance", "baseline_unavailable"]
+    message: str
+
+
+SettingStatus = Literal["solved", "not_converged", "infeasible", "invalid", "failed", "cancelled"]
+
+
+class SettingResult(BaseModel):
+    """Outcome of one prediction of the sweep (the locked-knee baseline or a grid setting)."""
+
+    index: int | None = Field(..., description="Position in the grid; null for the locked-knee baseline.")
+    label: str
+    parameters: dict[str, float] | None = Field(..., description="k_a (deg), k_s, k_w, t_c (s); null when locked.")
+    status: SettingStatus
+    converged: bool | None = None
+    solver_status: str | None = None
+    iterations: int | None = None
+    solve_time_s: float | None = None
+    measures: ClinicalMeasures | None = None
+    change: dict[str, Any] | None = Field(None, description="ClinicalMeasures.change_against(locked knee).")
+    knee_peak_torque_nm: float | None = None
+    knee_torque_limit_nm: float | None = None
+    crutch_peak_load_bw: float | None = None
+    warnings: list[SweepWarning] = Field(default_factory=list)
+    error: str | None = None
+    prediction_id: str | None = Field(None, description="Content hash of the stored prediction.")
+    from_cache: bool = False
+    warm_start_from: str | None = None
+    solved_on: str | None = Field(None, description="Where it was solved: 'process:host:pid' or 'dask:address'.")
+
+
+class Recommendation(BaseModel):
+    """The recommended setting and why (the rule is always shown)."""
+
+    label: str | None = Field(..., description="Recommended setting's label, 'locked', or null if none.")
+    index: int | None = None
+    parameters: dict[str, float] | None = None
+    rule: str
+    reason: str
+    scores: dict[str, float | None] = Field(default_factory=dict, description="Score per label, %; null = ineligible.")
+    ineligible: dict[str, str] = Field(default_factory=dict, description="Why a setting was not eligible.")
+
+
+class SweepResult(BaseModel):
+    """Everything a sweep found, JSON-serialisable."""
+
+    subject: Subject
+    device: Device
+    pattern: str
+    mesh: str
+    grid: dict[str, list[float]]
+    swept: list[str]
+    thresholds: Thresholds
+    baseline: SettingResult
+    settings: list[SettingResult]
+    recommendation: Recommendation
+    version: dict[str, str]
+    wall_time_s: float
+    cancelled: bool = False
+
+    def find(self, label: str | int) -> SettingResult:
+        """The baseline ('locked'/'baseline') or a setting by grid index (int or digit string)."""
+        if label in (BASELINE_LABEL, "baseline"):
+            return self.baseline
+        try:
+            index = int(label)
+        except (TypeError, ValueError):
+            raise KeyError(f"unknown setting {label!r}: use 'baseline' or a grid index") from None
+        for s in self.settings:
+            if s.index == index:
+                return s
+        raise KeyError(f"no setting with index {index} (grid has {len(self.settings)})")
+
+
+@dataclass
+class SweepEvent:
+    """Progress report: predictions done of total, plus what just happened."""
+
+    kind: Literal["started", "iteration", "finished"]
+    done: int
+    total: int
+    label: str
+    setting: SettingResult | None = None
+    iteration: int | None = None
+
+
+# ============================================================================ one prediction (runs in a worker)
+
+class _Aborted(Exception):
+    """Raised from the solver's progress callback when the abort marker file exists."""
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return f"dask:{get_worker().address}"
+    except (ImportError, ValueError):
+        return f"process:{socket.gethostname()}:{os.getpid()}"
+
+
+def solve_request(payload: Mapping[str, Any],
+                  on_iteration: Callable[[int, dict], None] | None = None) -> dict[str, Any]:
+    """Solve one prediction from a JSON-safe request; returns its dict or the error (never raises)."""
+    marker = payload.get("abort_marker")
+    started = time.perf_counter()
+
+    def progress(iteration: int, info: dict) -> None:
+        if marker and os.path.exists(marker):
+            raise _Aborted()
+        if on_iteration is not None:
+            on_iteration(iteration, info)
+
+    try:
+        from . import Prediction, predict  # type: ignore[attr-defined]
+
+        subject = Subject.model_validate(payload["subject"])
+        device = Device.model_validate(payload["device"])
+        knee = KneeTrajectory.model_validate(payload["knee"]) if payload.get("knee") else None
+        warm = Prediction.from_dict(payload["warm_start"]) if payload.get("warm_start") else None
+        pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
+                       mesh=payload["mesh"], progress=progress)
+        return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
+    except Exception as exc:  # reported per setting, the sweep goes on
+        if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):
+            return {"aborted": True, "worker": _worker_name()}
+        return {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=8),
+                "wall_s": time.perf_counter() - started, "worker": _worker_name()}
+
+
+# ============================================================================ where predictions run
+
+class Runner(Protocol):
+    """Somewhere to run ``solve_request`` calls: ``capacity`` at a time."""
+
+    capacity: int
+
+    def submit(self, payload: dict[str, Any], on_iteration: Callable[[int, dict], None] | None = None) -> Any: ...
+
+    def wait_any(self, futures: list[Any], timeout: float | None = None) -> list[Any]: ...
+
+
+class InlineRunner:
+    """Solves in the calling process, one at a time (solver iterations are reported)."""
+
+    capacity = 1
+
+    def submit(self, payload: dict[str, Any], on_iteration: Callable[[int, dict], None] | None = None) -> cf.Future:
+        """Run now; return a finished future."""
+        fut: cf.Future = cf.Future()
+        fut.set_result(solve_request(payload, on_iteration))
+        return fut
+
+    def wait_any(self, futures: list[Any], timeout: float | None = None) -> list[Any]:
+        """All given futures are already done."""
+        return list(futures)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class PoolRunner:
+    """Worker processes on this machine (spawned, so each has its own solver state)."""
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be at least 1, got {workers}")
+        self.capacity = workers
+        self._pool = self._new_pool()
+
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        import multiprocessing as mp
+
+        return cf.ProcessPoolExecutor(max_workers=self.capacity, mp_context=mp.get_context("spawn"))
+
+    def submit(self, payload: dict[str, Any], on_iteration: Callable[[int, dict], None] | None = None) -> cf.Future:
+        """Queue one prediction."""
+        try:
+            return self._pool.submit(solve_request, payload)
+        except cf.BrokenExecutor:
+            self._pool = self._new_pool()
+            return self._pool.submit(solve_request, payload)
+
+    def wait_any(self, futures: list[Any], timeout: float | None = None) -> list[Any]:
+        """Futures finished (waits for at least one unless ``timeout`` passes)."""
+        done, _ = cf.wait(futures, timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        return list(done)
+
+    def _terminate(self) -> None:
+        for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+            proc.terminate()
+
+    def abort(self) -> None:
+        """Terminate every running solve of this pool and start fresh workers."""
+        old = self._pool
+        self._terminate()
+        old.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._new_pool()
+
+    def close(self, kill: bool = False) -> None:
+        """Stop the workers (``kill``: terminate running solves too)."""
+        if kill:
+            self._terminate()
+        self._pool.shutdown(wait=not kill, cancel_futures=True)
+
+
+class DaskRunner:
+    """A Dask distributed cluster: one prediction per task."""
+
+    def __init__(self, address: str, timeout_s: float = 20.0) -> None:
+        from distributed import Client
+
+        self.address = address
+        self.client = Client(address, timeout=timeout_s, set_as_default=False)
+        self.capacity = max(1, sum(self.client.nthreads().values()))
+
+    def submit(self, payload: dict[str, Any], on_iteration: Callable[[int, dict], None] | None = None) -> Any:
+        """Send one prediction to the cluster."""
+        self.capacity = max(1, sum(self.client.nthreads().values()))
+        return self.client.submit(solve_request, payload, pure=False)
+
+    def wait_any(self, futures: list[Any], timeout: float | None = None) -> list[Any]:
+        """Futures finished (at least one unless ``timeout`` passes); polls, predictions take minutes."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            done = [f for f in futures if f.done()]
+            if done or (deadline is not None and time.monotonic() >= deadline):
+                return done
+            time.sleep(0.1)
+
+    def close(self, kill: bool = False) -> None:
+        """Disconnect from the scheduler (the cluster keeps running)."""
+        self.client.close()
+
+
+def make_runner(workers: int | None = None, scheduler: str | None = None) -> Any:
+    """Dask if a scheduler address is given, else ``workers`` processes (1 or None: this process)."""
+    if scheduler:
+        return DaskRunner(scheduler)
+    if workers is None or workers == 1:
+        return InlineRunner()
+    return PoolRunner(workers)
+
+
+# ============================================================================ judging one prediction
+
+def _get(pred: Any, name: str, default: Any = None) -> Any:
+    return getattr(pred, name, default)
+
+
+def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
+    out: list[SweepWarning] = []
+    if not pred.converged:
+        out.append(SweepWarning(code="not_converged", message=(
+            f"solver did not converge ({pred.status}, {pred.iterations} iterations): measures are not reliable")))
+    reason = _get(pred, "infeasible_reason")
+    if reason:
+        out.append(SweepWarning(code="infeasible", message=f"setting cannot be walked: {reason}"))
+    check = _get(pred, "check") or {}
+    if check and not check.get("passed", True):
+        worst = {k: v for k, v in check.items() if k != "passed" and isinstance(v, (int, float))}
+        detail = ", ".join(f"{k} {v:.3g}" for k, v in worst.items())
+        out.append(SweepWarning(code="check_failed", message=f"dynamic-consistency check failed ({detail})"))
+    peak, limit = _get(pred, "knee_peak_torque_nm"), _get(pred, "knee_torque_limit_nm")
+    if peak is not None and limit:
+        if peak >= th.motor_limit_fraction * limit:
+            out.append(SweepWarning(code="motor_at_limit", message=(
+                f"knee motor at its limit: peak {peak:.1f} N m of {limit:.1f} N m ({100 * peak / limit:.0f} %)")))
+    m = _get(pred, "measures")
+    if m is not None:
+        for side in ("right", "left"):
+            c = getattr(m.foot_clearance_m, side)
+            if c < th.clearance_min_m:
+                out.append(SweepWarning(code="low_clearance", message=(
+                    f"{side} foot clearance {100 * c:.1f} cm is below {100 * th.clearance_min_m:.1f} cm: "
+                    f"risk of catching the toe")))
+    return out
+
+
+def _status_of(pred: Any) -> SettingStatus:
+    if _get(pred, "infeasible_reason"):
+        return "infeasible"
+    return "solved" if pred.converged else "not_converged"
+
+
+def _summarise(plan: PlannedSetting | None, pred: Any, key: str, th: Thresholds, baseline: Any | None,
+               from_cache: bool, warm_label: str | None, solved_on: str | None = None) -> SettingResult:
+    measures = pred.measures
+    change = None
+    if baseline is not None and measures is not None and _get(baseline, "measures") is not None:
+        change = measures.change_against(baseline.measures)
+    warnings = _warnings_for(pred, th)
+    if plan is not None and baseline is None:
+        warnings.append(SweepWarning(code="baseline_unavailable",
+                                     message="no locked-knee baseline: changes cannot be computed"))
+    return SettingResult(
+        index=None if plan is None else plan.index, label=BASELINE_LABEL if plan is None else plan.label,
+        parameters=None if plan is None else plan.parameters, status=_status_of(pred),
+        converged=bool(pred.converged), solver_status=str(pred.status), iterations=int(pred.iterations),
+        solve_time_s=float(pred.solve_time_s), measures=measures, change=change,
+        knee_peak_torque_nm=_get(pred, "knee_peak_torque_nm"),
+        knee_torque_limit_nm=_get(pred, "knee_torque_limit_nm"),
+        crutch_peak_load_bw=_get(pred, "crutch_peak_load_bw"), warnings=warnings, prediction_id=key,
+        from_cache=from_cache, warm_start_from=warm_label, solved_on=solved_on)
+
+
+def _unsolved(plan: PlannedSetting | None, status: SettingStatus, message: str,
+              key: str | None = None) -> SettingResult:
+    code = {"invalid": "invalid_setting", "failed": "solve_failed"}.get(status)
+    return SettingResult(
+        index=None if plan is None else plan.index, label=BASELINE_LABEL if plan is None else plan.label,
+        parameters=None if plan is None else plan.parameters, status=status, error=message, prediction_id=key,
+        warnings=[SweepWarning(code=code, message=message)] if code else [])
+
+
+# ============================================================================ recommendation
+
+def _pct(value: float, base: float) -> float:
+    return 100.0 * (value - base) / abs(base) if base else 0.0
+
+
+def score_components(m: ClinicalMeasures, base: ClinicalMeasures) -> dict[str, float]:
+    """The four percentage changes against the locked knee that make up the score."""
+    return {
+        "foot_clearance": _pct(min(m.foot_clearance_m.right, m.foot_clearance_m.left),
+                               min(base.foot_clearance_m.right, base.foot_clearance_m.left)),
+        "stride_length": _pct(m.stride_length_m, base.stride_length_m),
+        "cadence": _pct(m.cadence_steps_per_min, base.cadence_steps_per_min),
+        "hip_flexion_rom": _pct(m.hip_flexion_rom_deg.right + m.hip_flexion_rom_deg.left,
+                                base.hip_flexion_rom_deg.right + base.hip_flexion_rom_deg.left),
+    }
+
+
+def recommend(baseline: SettingResult, settings: list[SettingResult], th: Thresholds) -> Recommendation:
+    """Apply ``RULE`` to the sweep's results."""
+    rule = RULE.format(motor_pct=100 * th.motor_limit_fraction, clearance_cm=100 * th.clearance_min_m)
+    if baseline.status != "solved" or baseline.measures is None:
+        return Recommendation(label=None, rule=rule, reason=(
+            f"no recommendation: the locked-knee baseline is not usable ({baseline.status}"
+            f"{': ' + baseline.error if baseline.error else ''}), so changes cannot be measured"))
+    scores: dict[str, float | None] = {}
+    ineligible: dict[str, str] = {}
+    parts: dict[str, dict[str, float]] = {}
+    blocking = {"not_converged", "infeasible", "check_failed", "motor_at_limit", "low_clearance", "solve_failed",
+                "invalid_setting"}
+    for s in settings:
+        why = [w.message for w in s.warnings if w.code in blocking]
+        if s.status != "solved" or s.measures is None:
+            why = why or [s.error or s.status]
+        if why:
+            scores[s.label], ineligible[s.label] = None, "; ".join(why)
+            continue
+        parts[s.label] = score_components(s.measures, baseline.measures)
+        scores[s.label] = sum(parts[s.label].values()) / len(parts[s.label])
+    ranked = sorted((v, k) for k, v in scores.items() if v is not None)
+    caveat = ""
+    if baseline.warnings:
+        caveat = "; note, with the knee locked too: " + "; ".join(w.message for w in baseline.warnings)
+    if not ranked:
+        return Recommendation(label=BASELINE_LABEL, rule=rule, scores=scores, ineligible=ineligible,
+                              reason="keep the knee locked: no setting of the grid is eligible" + caveat)
+    best_score, best = ranked[-1]
+    if best_score <= 0.0:
+        return Recommendation(label=BASELINE_LABEL, rule=rule, scores=scores, ineligible=ineligible,
+                              reason=f"keep the knee locked: the best eligible setting ({best}) scores "
+                                     f"{best_score:+.1f} %, no improvement on the locked knee" + caveat)
+    chosen = next(s for s in settings if s.label == best)
+    detail = ", ".join(f"{k.replace('_', ' ')} {v:+.1f} %" for k, v in parts[best].items())
+    reason = f"{best}: score {best_score:+.1f} % ({detail})"
+    if len(ranked) > 1:
+        reason += f"; next best {ranked[-2][1]} ({ranked[-2][0]:+.1f} %)"
+    return Recommendation(label=best, index=chosen.index, parameters=chosen.parameters, rule=rule, reason=reason,
+                          scores=scores, ineligible=ineligible)
+
+
+# ============================================================================ the sweep
+
+def _distance(a: Mapping[str, float], b: Mapping[str, float]) -> float:
+    return math.sqrt(sum(((a[p] - b[p]) / _DISTANCE_SCALE[p]) ** 2 for p in PARAMETERS))
+
+
+_LOCKED_PARAMS = {"k_a": 0.0, **{p: float(KNEE_DEFAULTS[p]) for p in PARAMETERS if p != "k_a"}}
+
+
+@dataclass
+class _Solved:
+    label: str
+    params: dict[str, float]
+    prediction: dict[str, Any]
+    converged: bool
+
+
+@dataclass
+class _State:
+    todo: list[PlannedSetting]
+    solved: list[_Solved] = field(default_factory=list)
+    running: dict[Any, tuple[PlannedSetting | None, str, str | None]] = field(default_factory=dict)
+
+    def nearest(self, params: Mapping[str, float]) -> _Solved | None:
+        pool = [s for s in self.solved if s.converged] or self.solved
+        return min(pool, key=lambda s: _distance(s.params, params), default=None)
+
+    def pop_next(self) -> PlannedSetting:
+        """The waiting setting closest to anything already solved."""
+        if self.solved:
+            best = min(self.todo, key=lambda p: min(_distance(p.parameters, s.params) for s in self.solved))
+        else:
+            best = self.todo[0]
+        self.todo.remove(best)
+        return best
+
+
+def sweep(subject: Subject, device: Device | None = None,
+          grid: SweepGrid | Mapping[str, Iterable[float]] | None = None, pattern: str = DEFAULT_PATTERN,
+          mesh: str = "default", *, progress: Callable[[SweepEvent], None] | None = None,
+          runner: Runner | None = None, store: ResultStore | str | os.PathLike[str] | None = None,
+          thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
+          abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False) -> SweepResult:
+    """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
+
+    ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``).
+    Invalid settings are reported with their reason, not solved. ``should_stop`` is polled between
+    predictions; when it returns True the sweep returns at once with ``cancelled=True``: it creates
+    ``abort_marker`` (solves running on this machine stop at their next iteration where the solver
+    allows it) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
+    only for a runner that no other sweep shares).
+    """
+    started = time.perf_counter()
+    device = device or Device()
+    if mesh not in MESHES:
+        raise ValueError(f"unknown mesh {mesh!r}; use one of {', '.join(MESHES)}")
+    grid = SweepGrid.model_validate(grid if grid is not None else {"k_a": [20, 30, 40, 50]}) \
+        if not isinstance(grid, SweepGrid) else grid
+    thresholds = thresholds or Thresholds()
+    store = store if isinstance(store, ResultStore) else ResultStore(store)
+    runner = runner or InlineRunner()
+    version = engine_version()
+    plans = expand_grid(grid)
+    results: dict[int, SettingResult] = {p.index: _unsolved(p, "invalid", p.error) for p in plans if p.error}
+    state = _State(todo=[p for p in plans if not p.error])
+    total, done = 1 + len(state.todo), 0
+    baseline_pred: Any = None
+    baseline_result: SettingResult | None = None
+    base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),
+                    "pattern": pattern, "mesh": mesh}
+    marker = str(abort_marker) if abort_marker is not None else None
+
+    def emit(event: SweepEvent) -> None:
+        if progress is not None:
+            progress(event)
+
+    def stopping() -> bool:
+        if should_stop is not None and should_stop():
+            if marker:
+                Path(marker).parent.mkdir(parents=True, exist_ok=True)
+                Path(marker).touch()
+            return True
+        return False
+
+    def finish(plan: PlannedSetting | None, key: str, outcome: dict[str, Any], from_cache: bool,
+               warm_label: str | None) -> None:
+        nonlocal done, baseline_pred, baseline_result
+        from . import Prediction  # type: ignore[attr-defined]
+
+        if "prediction" in outcome:
+            if not from_cache:
+                store.put(key, outcome["prediction"], {**base_request, "knee": None if plan is None else
+                                                       plan.knee.model_dump(mode="json")})
+            pred = Prediction.from_dict(outcome["prediction"])
+            result = _summarise(plan, pred, key, thresholds, baseline_pred, from_cache, warm_label,
+                                outcome.get("worker"))
+            state.solved.append(_Solved(result.label, _LOCKED_PARAMS if plan is None else plan.parameters,
+                                        outcome["prediction"], bool(pred.converged)))
+            if plan is None:
+                baseline_pred = pred if pred.converged else None
+        elif outcome.get("aborted"):
+            result = _unsolved(plan, "cancelled", "cancelled while solving", key)
+        else:
+            result = _unsolved(plan, "failed", outcome.get("error", "unknown error"), key)
+        if plan is None:
+            baseline_result = result
+        else:
+            results[plan.index] = result
+        done += 1
+        emit(SweepEvent("finished", done, total, result.label, setting=result))
+
+    def launch(plan: PlannedSetting | None) -> None:
+        knee = None if plan is None else plan.knee
+        key = request_key(subject, device, knee, pattern, mesh, version)
+        label = BASELINE_LABEL if plan is None else plan.label
+        stored = store.get_prediction_dict(key)
+        if stored is not None:
+            finish(plan, key, {"prediction": stored}, True, None)
+            return
+        near = None if plan is None else state.nearest(plan.parameters)
+        payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
+                   "warm_start": None if near is None else near.prediction, "abort_marker": marker}
+        emit(SweepEvent("started", done, total, label))
+
+        def on_iteration(it: int, info: dict) -> None:
+            emit(SweepEvent("iteration", done, total, label, iteration=it))
+
+        fut = runner.submit(payload, on_iteration)
+        state.running[fut] = (plan, key, None if near is None else near.label)
+
+    def collect(timeout: float | None) -> None:
+        for fut in runner.wait_any(list(state.running), timeout=timeout):
+            plan, key, warm_label = state.running.pop(fut)
+            try:
+                outcome = fut.result()
+            except Exception as exc:  # worker process died, cluster lost the task, ...
+                outcome = {"error": f"{type(exc).__name__}: {exc}"}
+            finish(plan, key, outcome, False, warm_label)
+
+    cancelled = False
+    poll = None if should_stop is None else 1.0
+    try:
+        if not stopping():
+            launch(None)
+            while state.running and not cancelled:  # the baseline first: every setting starts from it
+                collect(poll)
+                cancelled = stopping()
+            while (state.todo or state.running) and not cancelled:
+                while state.todo and len(state.running) < runner.capacity:
+                    launch(state.pop_next())
+                if state.running:
+                    collect(poll)
+                cancelled = stopping()
+        else:
+            cancelled = True
+    finally:
+        if cancelled and state.running and hard_stop and hasattr(runner, "abort"):
+            runner.abort()
+        for fut, (plan, key, _) in list(state.running.items()):
+            fut.cancel()
+            result = _unsolved(plan, "cancelled", "sweep stopped before this prediction finished", key)
+            if plan is None:
+                baseline_result = result
+            else:
+                results[plan.index] = result
+        for plan in state.todo:
+            results[plan.index] = _unsolved(plan, "cancelled", "sweep stopped before this prediction started")
+    if baseline_result is None:
+        baseline_result = _unsolved(None, "cancelled", "sweep stopped before the baseline was solved")
+    settings = [results[p.index] for p in plans]
+    return SweepResult(subject=subject, device=device, pattern=pattern, mesh=mesh, grid=grid.values(),
+                       swept=grid.swept, thresholds=thresholds, baseline=baseline_result, settings=settings,
+                       recommendation=recommend(baseline_result, settings, thresholds), version=dict(version),
+                       wall_time_s=time.perf_counter() - started, cancelled=cancelled)
+
+
+# ============================================================================ table export
+
+CSV_COLUMNS = ("label", "index", *PARAMETERS, "status", "converged", "iterations", "solve_time_s",
+               "foot_clearance_right_m", "foot_clearance_left_m", "stride_length_m", "cadence_steps_per_min",
+               "hip_flexion_rom_right_deg", "hip_flexion_rom_left_deg",
+               "change_foot_clearance_right_pct", "change_foot_clearance_left_pct", "change_stride_length_pct",
+               "change_cadence_pct", "change_hip_flexion_rom_right_pct", "change_hip_flexion_rom_left_pct",
+               "knee_peak_torque_nm", "knee_torque_limit_nm", "crutch_peak_load_bw", "score_pct", "recommended",
+               "warnings", "prediction_id")
+
+
+def csv_rows(result: SweepResult) -> list[dict[str, Any]]:
+    """One flat row per prediction (baseline first), columns ``CSV_COLUMNS``."""
+    rows = []
+    for s in [result.baseline, *result.settings]:
+        params = s.parameters or _LOCKED_PARAMS
+        row: dict[str, Any] = {"label": s.label, "index": "" if s.index is None else s.index,
+                               **{p: params[p] for p in PARAMETERS}, "status": s.status,
+                               "converged": s.converged, "iterations": s.iterations, "solve_time_s": s.solve_time_s}
+        m, ch = s.measures, s.change or {}
+        if m is not None:
+            row.update(foot_clearance_right_m=m.foot_clearance_m.right, foot_clearance_left_m=m.foot_clearance_m.left,
+                       stride_length_m=m.stride_length_m, cadence_steps_per_min=m.cadence_steps_per_min,
+                       hip_flexion_rom_right_deg=m.hip_flexion_rom_deg.right,
+                       hip_flexion_rom_left_deg=m.hip_flexion_rom_deg.left)
+        for name in ("foot_clearance", "hip_flexion_rom"):
+            full = {"foot_clearance": "foot_clearance_m", "hip_flexion_rom": "hip_flexion_rom_deg"}[name]
+            for side in ("right", "left"):
+                row[f"change_{name}_{side}_pct"] = ch.get(full, {}).get(side, {}).get("percent")
+        row["change_stride_length_pct"] = ch.get("stride_length_m", {}).get("percent")
+        row["change_cadence_pct"] = ch.get("cadence_steps_per_min", {}).get("percent")
+        row.update(knee_peak_torque_nm=s.knee_peak_torque_nm, knee_torque_limit_nm=s.knee_torque_limit_nm,
+                   crutch_peak_load_bw=s.crutch_peak_load_bw, score_pct=result.recommendation.scores.get(s.label),
+                   recommended=s.label == result.recommendation.label,
+                   warnings=" | ".join(w.message for w in s.warnings), prediction_id=s.prediction_id)
+        rows.append({c: ("" if row.get(c) is None else row.get(c)) for c in CSV_COLUMNS})
+    return rows
+
+
+def write_csv(result: SweepResult, path: str | os.PathLike[str]) -> None:
+    """Write ``csv_rows`` to a CSV file."""
+    import csv
+
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(CSV_COLUMNS))
+        writer.writeheader()
+        writer.writerows(csv_rows(result))

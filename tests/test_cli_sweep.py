@@ -1,0 +1,76 @@
+"""``kafo-tuner sweep``: clear messages and exit 2 on bad input; a real coarse sweep writes its files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from api.testing import prepare_cache
+from kafo_tuner.cli import main
+
+try:
+    from kafo_tuner import predict  # noqa: F401
+
+    ENGINE = True
+except ImportError:  # pragma: no cover
+    ENGINE = False
+
+SUBJECT = ["--mass", "72", "--height", "1.72", "--sex", "male"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def kafo_cache(tmp_path_factory):
+    """One results cache for the whole test session (same path from every test module)."""
+    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("KAFO_CACHE_DIR", str(path))
+        yield path
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--mass", "12", "--height", "1.72", "--sex", "male", "--ka", "30"], "mass_kg"),
+    ([*SUBJECT, "--ka", "30", "--ks", "3"], "not monotonic"),
+    ([*SUBJECT, "--ka", "95"], "[0, 90]"),
+    ([*SUBJECT, "--ka", "20", "20"], "distinct"),
+    ([*SUBJECT, "--ka", "30", "--pattern", "hop"], "unknown crutch pattern 'hop'"),
+    ([*SUBJECT, "--ka", "30", "--workers", "0"], "--workers 0"),
+    ([*SUBJECT, "--ka", *[str(v) for v in range(7)], "--tc", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"],
+     "at most 48"),
+])
+def test_bad_input_exits_2_with_a_message(tmp_path, capsys, args, words):
+    rc = main(["sweep", *args, "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "sweep.json").exists()
+
+
+def test_console_script_reports_bad_input(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "kafo_tuner.cli", "sweep", "--mass", "72", "--height", "1.72",
+                           "--sex", "robot", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
+@pytest.mark.slow  # a real sweep: slow tier
+@pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
+def test_sweep_writes_json_csv_dashboard_and_opensim_files(tmp_path, capsys):
+    out = tmp_path / "results"
+    rc = main(["sweep", *SUBJECT, "--ka", "30", "--mesh", "coarse", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "2/2 predictions" in captured.err and "recommendation:" in captured.out
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["baseline"]["status"] == "solved" and data["settings"][0]["parameters"]["k_a"] == 30
+    assert data["recommendation"]["rule"]
+    with open(out / "sweep.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["label"] for r in rows] == ["locked", "k_a=30 deg"]
+    assert float(rows[1]["stride_length_m"]) > 0 and rows[1]["change_cadence_pct"] != ""
+    html = (out / "dashboard.html").read_text()
+    assert "plotly.js v" in html and "Plotly.newPlot" in html and 'src="http' not in html
+    assert "Recommended" in html and data["recommendation"]["reason"][:20] in html.replace("&#x27;", "'")
+    for name in ("locked.mot", "locked.sto", "setting_0.mot", "setting_0.sto"):
+        assert (out / "predictions" / name).stat().st_size > 1000

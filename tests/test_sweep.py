@@ -1,0 +1,216 @@
+"""The sweep engine: grids, content-hash cache, recommendation rule, and a real coarse sweep.
+
+The real sweep solves the locked knee and k_a = 30 deg on the coarse mesh once per session (the
+results cache under the session's temporary directory is shared with the API, CLI and browser
+tests, which ask for the same predictions).
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from pydantic import ValidationError
+
+from api.testing import prepare_cache
+from kafo_tuner import Device, Subject
+from kafo_tuner.measures import Bilateral, ClinicalMeasures
+from kafo_tuner.results_store import ResultStore, engine_version, request_key
+from kafo_tuner.sweep import (KNEE_DEFAULTS, MAX_SETTINGS, RULE, SettingResult, SweepGrid, SweepWarning, Thresholds,
+                              _State, csv_rows, expand_grid, recommend, require_valid, sweep)
+
+try:
+    from kafo_tuner import predict  # noqa: F401
+
+    ENGINE = True
+except ImportError:  # pragma: no cover - only before the prediction engine exists
+    ENGINE = False
+needs_engine = pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def kafo_cache(tmp_path_factory):
+    """One results cache for the whole test session (same path from every test module)."""
+    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("KAFO_CACHE_DIR", str(path))
+        yield path
+
+
+# ----------------------------------------------------------------------------- grids
+
+def test_grid_expands_to_product_with_defaults_and_labels():
+    plans = expand_grid({"k_a": [20, 30], "t_c": [0.6, 0.7]})
+    assert [p.parameters["k_a"] for p in plans] == [20, 20, 30, 30]
+    assert [p.parameters["t_c"] for p in plans] == [0.6, 0.7, 0.6, 0.7]
+    assert all(p.parameters["k_s"] == KNEE_DEFAULTS["k_s"] and p.parameters["k_w"] == KNEE_DEFAULTS["k_w"]
+               for p in plans)
+    assert plans[1].label == "k_a=20 deg, t_c=0.7 s"
+    assert all(p.knee is not None and p.error is None for p in plans)
+
+
+@pytest.mark.parametrize("grid, words", [
+    ({}, "grid is empty"),
+    ({"k_a": []}, "list is empty"),
+    ({"k_a": [20, 20]}, "distinct"),
+    ({"k_a": list(range(7)), "t_c": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]}, f"at most {MAX_SETTINGS}"),
+    ({"k_x": [1]}, "Extra inputs"),
+])
+def test_bad_grids_are_refused_with_the_rule(grid, words):
+    with pytest.raises(ValidationError, match=words):
+        SweepGrid.model_validate(grid)
+
+
+def test_invalid_settings_are_reported_not_raised():
+    plans = expand_grid({"k_a": [30, 120], "k_s": [-0.3, 3.0]})
+    errors = {p.label: p.error for p in plans}
+    assert errors["k_a=30 deg, k_s=-0.3"] is None
+    assert "not monotonic" in errors["k_a=30 deg, k_s=3"]
+    assert "[0, 90]" in errors["k_a=120 deg, k_s=-0.3"]
+    with pytest.raises(ValueError, match="3 of 4 settings are not valid"):
+        require_valid({"k_a": [30, 120], "k_s": [-0.3, 3.0]})
+
+
+def test_next_setting_is_the_one_nearest_to_a_solved_one():
+    plans = expand_grid({"k_a": [50, 20, 40, 30]})
+    state = _State(todo=list(plans))
+    from kafo_tuner.sweep import _LOCKED_PARAMS, _Solved
+
+    state.solved.append(_Solved("locked", _LOCKED_PARAMS, {}, True))
+    order = []
+    while state.todo:
+        nxt = state.pop_next()
+        order.append(nxt.parameters["k_a"])
+        assert state.nearest(nxt.parameters).label == state.solved[-1].label
+        state.solved.append(_Solved(nxt.label, nxt.parameters, {}, True))
+    assert order == [20, 30, 40, 50]
+
+
+# ----------------------------------------------------------------------------- cache keys
+
+def test_request_key_depends_on_everything_that_determines_a_prediction():
+    from kafo_tuner import KneeTrajectory
+
+    s, d, k = Subject(mass_kg=72, height_m=1.72, sex="male"), Device(), KneeTrajectory(k_a=30)
+    base = request_key(s, d, k, "four_point_alternating", "coarse")
+    assert base == request_key(Subject(mass_kg=72.0, height_m=1.72, sex="male"), Device(), KneeTrajectory(30),
+                               "four_point_alternating", "coarse")
+    variants = [request_key(Subject(mass_kg=73, height_m=1.72, sex="male"), d, k, "four_point_alternating", "coarse"),
+                request_key(s, Device(knee_motor_peak_torque_nm=30), k, "four_point_alternating", "coarse"),
+                request_key(s, d, KneeTrajectory(k_a=30, t_c=0.6), "four_point_alternating", "coarse"),
+                request_key(s, d, None, "four_point_alternating", "coarse"),
+                request_key(s, d, k, "two_point", "coarse"),
+                request_key(s, d, k, "four_point_alternating", "default"),
+                request_key(s, d, k, "four_point_alternating", "coarse", {**engine_version(), "formulation": "x"})]
+    assert len({base, *variants}) == len(variants) + 1
+    assert {"package", "formulation", "code", "data"} <= set(engine_version())
+
+
+def test_result_store_round_trip_is_atomic(tmp_path):
+    store = ResultStore(tmp_path)
+    key = "ab" * 32
+    assert store.get(key) is None and key not in store
+    path = store.put(key, {"converged": True, "q": [[0.0, 1.0]]}, {"mesh": "coarse"})
+    assert path.parent.parent == tmp_path / "results" and key in store
+    assert store.get_prediction_dict(key) == {"converged": True, "q": [[0.0, 1.0]]}
+    assert not list(path.parent.glob("*.tmp"))
+    path.write_bytes(b"not gzip")
+    assert store.get(key) is None  # a damaged entry is a miss, not a crash
+    with pytest.raises(ValueError):
+        store.path("../../etc")
+
+
+# ----------------------------------------------------------------------------- recommendation rule
+
+def _measures(clear: float, stride: float, cadence: float, hip: float) -> ClinicalMeasures:
+    return ClinicalMeasures(foot_clearance_m=Bilateral(right=clear, left=clear), stride_length_m=stride,
+                            cadence_steps_per_min=cadence, hip_flexion_rom_deg=Bilateral(right=hip, left=hip))
+
+
+def _setting(label: str, index: int | None, m: ClinicalMeasures, **kw) -> SettingResult:
+    return SettingResult(index=index, label=label, parameters=None if index is None else {"k_a": 10.0 * index},
+                         status=kw.pop("status", "solved"), converged=True, measures=m, **kw)
+
+
+def test_recommendation_picks_best_eligible_score_and_shows_rule():
+    base = _setting("locked", None, _measures(0.048, 0.51, 27.3, 20.0))
+    good = _setting("k_a=30 deg", 3, _measures(0.056, 0.50, 29.0, 30.0))
+    better_but_motor = _setting("k_a=40 deg", 4, _measures(0.060, 0.54, 31.0, 40.0), warnings=[
+        SweepWarning(code="motor_at_limit", message="knee motor at its limit")])
+    low = _setting("k_a=50 deg", 5, _measures(0.015, 0.55, 33.0, 45.0), warnings=[
+        SweepWarning(code="low_clearance", message="right foot clearance 1.5 cm is below 2.0 cm")])
+    rec = recommend(base, [good, better_but_motor, low], Thresholds())
+    assert rec.label == "k_a=30 deg" and rec.index == 3
+    assert rec.scores["k_a=40 deg"] is None and "motor" in rec.ineligible["k_a=40 deg"]
+    assert "clearance" in rec.ineligible["k_a=50 deg"]
+    expected = (100 * (0.056 - 0.048) / 0.048 + 100 * (0.50 - 0.51) / 0.51 + 100 * (29.0 - 27.3) / 27.3 + 50.0) / 4
+    assert rec.scores["k_a=30 deg"] == pytest.approx(expected)
+    assert rec.rule == RULE.format(motor_pct=98, clearance_cm=2.0) and "mean of four percentage" in rec.rule
+
+
+def test_recommendation_keeps_knee_locked_without_improvement_or_baseline():
+    base = _setting("locked", None, _measures(0.048, 0.51, 27.3, 20.0))
+    worse = _setting("k_a=20 deg", 2, _measures(0.040, 0.45, 26.0, 18.0))
+    assert recommend(base, [worse], Thresholds()).label == "locked"
+    broken = SettingResult(index=None, label="locked", parameters=None, status="failed", error="boom")
+    rec = recommend(broken, [worse], Thresholds())
+    assert rec.label is None and "baseline" in rec.reason
+
+
+# ----------------------------------------------------------------------------- a real sweep
+
+@pytest.fixture(scope="module")
+def sci():
+    return Subject(mass_kg=72.0, height_m=1.72, sex="male")
+
+
+@pytest.fixture(scope="module")
+def small_sweep(sci, kafo_cache):
+    if not ENGINE:
+        pytest.skip("prediction engine not available")
+    events = []
+    result = sweep(sci, Device(), {"k_a": [30], "k_s": [-0.3, 3.0]}, mesh="coarse", store=ResultStore(kafo_cache),
+                   progress=lambda e: events.append(e) if e.kind != "iteration" else None)
+    return result, events
+
+
+@pytest.mark.slow  # real solves through the service: slow tier
+@needs_engine
+def test_sweep_solves_baseline_then_setting_and_reports_invalid(small_sweep):
+    result, events = small_sweep
+    assert result.baseline.status == "solved", result.baseline
+    valid, invalid = result.settings
+    assert valid.status == "solved" and valid.converged, valid
+    assert valid.from_cache or valid.warm_start_from == "locked"
+    assert invalid.status == "invalid" and "not monotonic" in invalid.error
+    assert invalid.warnings[0].code == "invalid_setting"
+    finished = [e for e in events if e.kind == "finished"]
+    assert [e.done for e in finished] == [1, 2] and finished[-1].total == 2
+    assert finished[0].label == "locked"
+
+
+@pytest.mark.slow  # real solves through the service: slow tier
+@needs_engine
+def test_sweep_reports_measures_changes_motor_and_recommendation(small_sweep):
+    result, _ = small_sweep
+    base, s = result.baseline, result.settings[0]
+    assert 0.0 < s.measures.stride_length_m < 1.5 and 10 < s.measures.cadence_steps_per_min < 80
+    change = s.change["stride_length_m"]["absolute"]
+    assert change == pytest.approx(s.measures.stride_length_m - base.measures.stride_length_m)
+    assert s.knee_peak_torque_nm <= s.knee_torque_limit_nm + 1e-6 and s.knee_torque_limit_nm == 34.0
+    assert result.recommendation.rule and result.recommendation.reason
+    assert result.recommendation.label in ("locked", s.label)
+    rows = csv_rows(result)
+    assert [r["label"] for r in rows] == ["locked", s.label, result.settings[1].label]
+
+
+@pytest.mark.slow  # real solves through the service: slow tier
+@needs_engine
+def test_same_request_never_solves_twice(small_sweep, sci, kafo_cache):
+    first, _ = small_sweep
+    t0 = time.perf_counter()
+    again = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=ResultStore(kafo_cache))
+    assert time.perf_counter() - t0 < 10.0
+    assert again.baseline.from_cache and again.settings[0].from_cache
+    assert again.settings[0].prediction_id == first.settings[0].prediction_id
+    assert again.settings[0].measures == first.settings[0].measures

@@ -1,0 +1,134 @@
+"""The web page in a real browser: Playwright driving Debian's Chromium against a served instance.
+
+Fills the form as a physiotherapist would (with an inline error on the way), follows the progress
+bar, and checks the dashboard: recommendation and rule, measures, warnings, one setting's figures
+with the 3D stick figure. Screenshots go to test-artifacts/ (gitignored).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from api.testing import prepare_cache, running_server
+
+try:
+    from kafo_tuner import predict  # noqa: F401
+
+    ENGINE = True
+except ImportError:  # pragma: no cover
+    ENGINE = False
+
+CHROMIUM = os.environ.get("KAFO_CHROMIUM", "/usr/bin/chromium")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+TIMEOUT_MS = 1_500_000
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+pytestmark = pytest.mark.skipif(not shutil.which(CHROMIUM) and not Path(CHROMIUM).exists(),
+                                reason=f"no Chromium at {CHROMIUM} (apt-get install chromium)")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def kafo_cache(tmp_path_factory):
+    """One results cache for the whole test session (same path from every test module)."""
+    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("KAFO_CACHE_DIR", str(path))
+        yield path
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, kafo_cache):
+    tmp = tmp_path_factory.mktemp("web")
+    env = {"KAFO_DATABASE_URL": f"sqlite:///{tmp / 'jobs.db'}", "KAFO_CACHE_DIR": str(kafo_cache),
+           "KAFO_WORKERS": "1"}
+    with running_server(env, log=tmp / "serve.log") as srv:
+        yield srv
+
+
+@pytest.fixture(scope="module")
+def page(server):
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        pg = browser.new_page(viewport={"width": 1280, "height": 1000})
+        pg.requests = []  # type: ignore[attr-defined]
+        pg.on("request", lambda req: pg.requests.append(req.url))
+        pg.errors = []  # type: ignore[attr-defined]
+        pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
+        yield pg
+        browser.close()
+
+
+def test_form_shows_inline_validation(server, page):
+    page.goto(server.url + "/")
+    assert page.input_value("#ka_from") == "20" and page.input_value("#ka_to") == "50"
+    assert page.input_value("#ka_step") == "10" and page.input_value("#k_s") == "-0.3"
+    page.fill("#height_m", "172")
+    err = page.locator('p.error[data-for="height_m"]')
+    err.wait_for(state="visible")
+    assert "1.20 m and 2.20 m" in err.inner_text()
+    page.fill("#height_m", "1.72")
+    err.wait_for(state="hidden")
+    page.click("#advanced summary")
+    page.fill("#k_s", "3")  # accepted by the browser, refused by the server's monotonic-phase rule
+    grid_err = page.locator('p.error[data-for="grid"]')
+    grid_err.wait_for(state="visible")
+    assert "not monotonic" in grid_err.inner_text()
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "web-form-validation.png"), full_page=True)
+    page.fill("#k_s", "-0.3")
+    grid_err.wait_for(state="hidden")
+
+
+@pytest.mark.slow  # a real sweep: slow tier
+@pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
+def test_sweep_from_the_form_to_the_dashboard(server, page):
+    page.goto(server.url + "/")
+    page.fill("#mass_kg", "72")
+    page.fill("#height_m", "1.72")
+    page.select_option("#sex", "male")
+    page.fill("#hip_capacity", "80")
+    page.fill("#motor_limit", "34")
+    page.fill("#ka_from", "30")
+    page.fill("#ka_to", "30")
+    page.select_option("#mesh", "coarse")
+    page.locator("#summary-line").filter(has_text="2 predictions").wait_for()
+    page.evaluate("""() => { window.__progress = [];
+        new MutationObserver(() => window.__progress.push([+document.getElementById('progress').value,
+            +document.getElementById('progress').max])).observe(document.getElementById('progress'),
+            {attributes: true}); }""")
+    page.click("#submit")
+    page.locator("#job").wait_for(state="visible")
+    page.locator("#progress-text").filter(has_text="done: 2 of 2 predictions").wait_for(timeout=TIMEOUT_MS)
+    seen = page.evaluate("window.__progress")
+    assert seen and seen[-1] == [2, 2] and all(a[0] <= b[0] for a, b in zip(seen, seen[1:]))
+    page.wait_for_selector('body[data-dashboard="ready"]', timeout=120_000)
+    page.wait_for_selector('body[data-setting]', timeout=120_000)
+    assert page.locator("#rec-title").inner_text().startswith(("Recommended", "No recommendation"))
+    assert "eligible" in page.locator("#recommendation .rule").inner_text()
+    assert page.locator("#fig-measures .main-svg").count() > 0
+    assert page.locator("#fig-change .main-svg").count() > 0
+    assert page.locator("#settings-table tr").count() == 3
+    assert page.locator("#warnings").inner_text() != ""
+    for fig in ("stick_figure", "knee_torque", "joint_angles", "ground_reactions"):
+        assert page.locator(f"#fig-{fig} .main-svg").count() > 0, fig
+    assert page.locator("#fig-stick_figure .gl-container, #fig-stick_figure canvas").count() > 0
+    assert "motor limit" in page.locator("#fig-knee_torque").inner_text()
+    options = page.locator("#setting-pick option").all_inner_texts()
+    assert options == ["locked knee", "k_a=30 deg"]
+    page.select_option("#setting-pick", "baseline")
+    page.wait_for_selector('body[data-setting="baseline"]')
+    page.select_option("#setting-pick", "0")
+    page.wait_for_selector('body[data-setting="0"]')
+    page.click("#fig-stick_figure .updatemenu-button")  # play the animation
+    page.wait_for_timeout(800)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "web-dashboard.png"), full_page=True)
+    assert all(u.startswith(server.url) or u.startswith(("data:", "blob:")) for u in page.requests), \
+        [u for u in page.requests if not u.startswith(server.url)]
+    assert not page.errors, page.errors

@@ -1,0 +1,268 @@
+// kafo-tuner web page: the sweep form, job progress and the dashboard (Plotly served locally).
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const state = { job: null, timer: null, validateTimer: null, result: null };
+const PCT = (v) => (v === null || v === undefined ? "–" : `${v >= 0 ? "+" : ""}${v.toFixed(1)} %`);
+
+// ------------------------------------------------------------------ form -> request
+function numbers(text) {
+  const parts = String(text).split(/[,;\s]+/).filter((s) => s.length);
+  return parts.map((s) => Number(s.replace(",", ".")));
+}
+
+function kaValues(errors) {
+  const a = Number($("ka_from").value), b = Number($("ka_to").value), step = Number($("ka_step").value);
+  if (![a, b, step].every(Number.isFinite) || $("ka_from").value === "" || $("ka_to").value === "") {
+    errors.k_a = "Enter the first and last maximum knee flexion and the step, in degrees."; return [];
+  }
+  if (a < 0 || b > 90 || a > b) { errors.k_a = "Maximum knee flexion runs from 0 to 90°, first value not above the last."; return []; }
+  if (!(step > 0)) { errors.k_a = "The step must be more than 0°."; return []; }
+  const out = [];
+  for (let v = a; v <= b + 1e-9 && out.length < 200; v += step) out.push(Math.round(v * 1000) / 1000);
+  return out;
+}
+
+function buildRequest() {
+  const errors = {};
+  const val = (id) => $(id).value.trim();
+  const num = (id) => Number(val(id));
+  const subject = { mass_kg: num("mass_kg"), height_m: num("height_m"), sex: val("sex"),
+                    hip_capacity: num("hip_capacity") / 100 };
+  if (!(val("mass_kg") !== "" && subject.mass_kg > 25 && subject.mass_kg <= 200)) errors.mass_kg = "Body mass must be more than 25 kg and at most 200 kg.";
+  if (!(val("height_m") !== "" && subject.height_m >= 1.2 && subject.height_m <= 2.2)) errors.height_m = "Height must be between 1.20 m and 2.20 m (in metres, e.g. 1.72).";
+  if (!(val("hip_capacity") !== "" && subject.hip_capacity > 0 && subject.hip_capacity <= 1)) errors.hip_capacity = "Hip effort must be more than 0 % and at most 100 %.";
+  const device = { knee_motor_peak_torque_nm: num("motor_limit") };
+  if (!(val("motor_limit") !== "" && device.knee_motor_peak_torque_nm > 0 && device.knee_motor_peak_torque_nm <= 300)) errors.motor_limit = "Motor peak torque must be more than 0 and at most 300 N m.";
+  if (val("crutch_length") !== "") {
+    device.crutch_length_m = num("crutch_length");
+    if (!(device.crutch_length_m > 0.4 && device.crutch_length_m <= 1.4)) errors.crutch_length = "Crutch length must be more than 0.40 m and at most 1.40 m, or empty.";
+  }
+  const grid = { k_a: kaValues(errors) };
+  for (const p of ["k_s", "k_w", "t_c"]) {
+    const vs = numbers(val(p));
+    if (!vs.length || !vs.every(Number.isFinite)) errors[p] = "Enter one number, or several separated by commas.";
+    else grid[p] = vs;
+  }
+  if (grid.t_c && grid.t_c.some((v) => !(v > 0 && v <= 3))) errors.t_c = "Flexion–extension time must be more than 0 s and at most 3 s.";
+  const n = Object.values(grid).reduce((acc, v) => acc * (v.length || 0), 1);
+  if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
+  return { body: { subject, device, grid, pattern: val("pattern"), mesh: val("mesh") }, errors, n };
+}
+
+// ------------------------------------------------------------------ inline messages
+const FIELD_OF = { "subject.mass_kg": "mass_kg", "subject.height_m": "height_m", "subject.sex": "sex",
+  "subject.hip_capacity": "hip_capacity", "device.knee_motor_peak_torque_nm": "motor_limit",
+  "device.crutch_length_m": "crutch_length", "grid.k_a": "k_a", "grid.k_s": "k_s", "grid.k_w": "k_w",
+  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", mesh: "mesh" };
+
+function showErrors(errors) {
+  document.querySelectorAll("p.error[data-for]").forEach((p) => {
+    const msg = errors[p.dataset.for] || "";
+    p.textContent = msg;
+    const input = $(p.dataset.for);
+    if (input) input.setAttribute("aria-invalid", msg ? "true" : "false");
+  });
+  if (errors.k_s || errors.k_w || errors.t_c || (errors.grid && /k_s|k_w|t_c/.test(errors.grid))) $("advanced").open = true;
+}
+
+function serverErrors(detail) {
+  const errors = {};
+  if (!Array.isArray(detail)) { errors.form = String(detail || "The request was refused."); return errors; }
+  for (const e of detail) {
+    const loc = (e.loc || []).filter((x) => x !== "body" && typeof x === "string").join(".");
+    const field = FIELD_OF[loc] || FIELD_OF[loc.split(".").slice(0, 2).join(".")] || "form";
+    const msg = String(e.msg || "").replace(/^Value error, /, "");
+    errors[field] = errors[field] ? `${errors[field]} ${msg}` : msg;
+  }
+  return errors;
+}
+
+async function validate() {
+  const { body, errors, n } = buildRequest();
+  $("ka_preview").textContent = body.grid.k_a.length ? `tries ${body.grid.k_a.map((v) => v + "°").join(", ")}` : "";
+  if (Object.keys(errors).length) { showErrors(errors); $("summary-line").textContent = ""; return false; }
+  try {
+    const r = await fetch("/v1/sweeps/validate", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
+    const data = await r.json();
+    if (r.status === 422) { showErrors(serverErrors(data.detail)); $("summary-line").textContent = ""; return false; }
+    showErrors({});
+    $("summary-line").textContent = `${n} setting${n === 1 ? "" : "s"} + the locked knee = ${n + 1} predictions`;
+    return r.ok;
+  } catch (err) { showErrors({ form: `The service does not answer (${err}).` }); return false; }
+}
+
+function scheduleValidate() { clearTimeout(state.validateTimer); state.validateTimer = setTimeout(validate, 350); }
+
+// ------------------------------------------------------------------ job
+async function submit(ev) {
+  ev.preventDefault();
+  const { body, errors } = buildRequest();
+  if (Object.keys(errors).length) { showErrors(errors); return; }
+  $("submit").disabled = true;
+  try {
+    const r = await fetch("/v1/sweeps", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
+    const data = await r.json();
+    if (r.status === 422) { showErrors(serverErrors(data.detail)); return; }
+    if (!r.ok) { showErrors({ form: data.detail || `The service answered ${r.status}.` }); return; }
+    showErrors({});
+    follow(data.id);
+  } catch (err) { showErrors({ form: `The service does not answer (${err}).` }); }
+  finally { $("submit").disabled = false; }
+}
+
+function follow(id) {
+  state.job = id; state.result = null;
+  history.replaceState(null, "", `/?job=${id}`);
+  $("job").hidden = false; $("dashboard").hidden = true; $("job-error").textContent = "";
+  $("cancel").hidden = false;
+  clearTimeout(state.timer);
+  poll();
+}
+
+async function poll() {
+  const id = state.job;
+  let job;
+  try {
+    const r = await fetch(`/v1/sweeps/${id}`);
+    if (r.status === 404) { $("job-error").textContent = "This prediction is not known to the service."; return; }
+    job = await r.json();
+  } catch (err) { state.timer = setTimeout(poll, 2000); return; }
+  if (id !== state.job) return;
+  const p = job.progress;
+  $("progress").max = Math.max(1, p.total); $("progress").value = p.done;
+  const words = { queued: "waiting to start", running: "predicting", done: "done", failed: "failed", cancelled: "cancelled" };
+  $("progress-text").textContent = `${words[job.status] || job.status}: ${p.done} of ${p.total} predictions finished`
+    + (p.current ? ` — now ${p.current === "locked" ? "the locked knee" : p.current}` : "");
+  $("progress-box").dataset.status = job.status;
+  if (job.status === "queued" || job.status === "running") { state.timer = setTimeout(poll, 1000); return; }
+  $("cancel").hidden = true;
+  if (job.status === "failed") $("job-error").textContent = `The prediction failed: ${job.error}`;
+  if (job.status === "cancelled") $("job-error").textContent = "Cancelled." + (job.result ? " Results finished before that are shown." : "");
+  if (job.result) await showDashboard(id, job.result);
+  loadRecent();
+}
+
+async function cancel() {
+  if (!state.job) return;
+  await fetch(`/v1/sweeps/${state.job}/cancel`, { method: "POST" });
+}
+
+// ------------------------------------------------------------------ dashboard
+function plot(id, fig) {
+  const el = $(id);
+  if (!el) return Promise.resolve();
+  return Plotly.newPlot(el, fig.data, fig.layout, { responsive: true, displaylogo: false })
+    .then(() => (fig.frames && fig.frames.length ? Plotly.addFrames(el, fig.frames) : null));
+}
+
+function esc(s) { const d = document.createElement("div"); d.textContent = String(s); return d.innerHTML; }
+
+function fmt(v, digits, scale = 1) { return v === null || v === undefined ? "–" : (v * scale).toFixed(digits); }
+
+function renderRecommendation(res) {
+  const rec = res.recommendation;
+  const title = rec.label === null ? "No recommendation" : rec.label === "locked" ? "Recommended: keep the knee locked"
+    : `Recommended setting: ${rec.label}`;
+  $("recommendation").innerHTML = `<h2 id="rec-title">${esc(title)}</h2><p id="rec-reason">${esc(rec.reason)}</p>`
+    + `<details><summary>How this was chosen</summary><p class="rule">${esc(rec.rule)}</p></details>`;
+}
+
+function renderWarnings(res) {
+  const items = [];
+  for (const s of [res.baseline, ...res.settings]) for (const w of s.warnings) items.push(`<li><b>${esc(s.label)}</b>: ${esc(w.message)}</li>`);
+  $("warnings").innerHTML = items.length ? `<ul class="warnings">${items.join("")}</ul>` : "<p>No warnings.</p>";
+}
+
+function renderTable(res) {
+  const rows = [res.baseline, ...res.settings].map((s) => {
+    const m = s.measures; const score = res.recommendation.scores[s.label];
+    const cls = s.label === res.recommendation.label ? ' class="recommended"' : "";
+    return `<tr${cls}><td>${esc(s.label)}</td><td>${esc(s.status)}</td>`
+      + (m ? `<td>${fmt(m.foot_clearance_m.right, 1, 100)} / ${fmt(m.foot_clearance_m.left, 1, 100)}</td><td>${fmt(m.stride_length_m, 3)}</td>`
+        + `<td>${fmt(m.cadence_steps_per_min, 1)}</td><td>${fmt(m.hip_flexion_rom_deg.right, 1)} / ${fmt(m.hip_flexion_rom_deg.left, 1)}</td>`
+        : "<td>–</td><td>–</td><td>–</td><td>–</td>")
+      + `<td>${fmt(s.knee_peak_torque_nm, 1)}</td><td>${score === undefined ? "" : PCT(score)}</td></tr>`;
+  });
+  $("settings-table").innerHTML = "<table><tr><th>setting</th><th>status</th><th>foot clearance R / L (cm)</th>"
+    + "<th>stride (m)</th><th>cadence (steps/min)</th><th>hip flexion ROM R / L (°)</th><th>knee motor peak (N m)</th>"
+    + `<th>score</th></tr>${rows.join("")}</table>`;
+}
+
+async function showDashboard(id, res) {
+  state.result = res;
+  $("dashboard").hidden = false;
+  renderRecommendation(res); renderWarnings(res); renderTable(res);
+  try {
+    const r = await fetch(`/v1/sweeps/${id}/figures`);
+    if (r.ok) {
+      const figs = (await r.json()).figures;
+      await Promise.all(Object.entries(figs).map(([k, f]) => plot(`fig-${k}`, f)));
+    }
+  } catch (err) { $("job-error").textContent = `Figures could not be loaded (${err}).`; }
+  const pick = $("setting-pick");
+  pick.innerHTML = "";
+  for (const s of [res.baseline, ...res.settings]) {
+    if (!s.prediction_id || ["invalid", "failed", "cancelled"].includes(s.status)) continue;
+    const opt = document.createElement("option");
+    opt.value = s.index === null ? "baseline" : String(s.index);
+    opt.textContent = s.label === "locked" ? "locked knee" : s.label;
+    if (s.label === res.recommendation.label) opt.selected = true;
+    pick.appendChild(opt);
+  }
+  await showSetting();
+  document.body.dataset.dashboard = "ready";
+}
+
+async function showSetting() {
+  const label = $("setting-pick").value;
+  if (!label || !state.job) return;
+  const base = `/v1/sweeps/${state.job}/predictions/${label}`;
+  $("downloads").innerHTML = ` download: <a href="${base}/files/mot">.mot</a> · <a href="${base}/files/sto">.sto</a> · <a href="${base}/files/json">JSON</a>`;
+  try {
+    const r = await fetch(`${base}/figures`);
+    const data = await r.json();
+    if (!r.ok) { $("job-error").textContent = data.detail; return; }
+    await Promise.all(Object.entries(data.figures).map(([k, f]) => plot(`fig-${k}`, f)));
+    document.body.dataset.setting = label;
+  } catch (err) { $("job-error").textContent = `Figures could not be loaded (${err}).`; }
+}
+
+// ------------------------------------------------------------------ recent jobs, defaults
+async function loadRecent() {
+  try {
+    const r = await fetch("/v1/sweeps?limit=8");
+    const data = await r.json();
+    $("recent-list").innerHTML = data.items.map((j) => `<li><a href="/?job=${j.id}" data-job="${j.id}">`
+      + `${new Date(j.created_at).toLocaleString()}</a> — ${esc(j.status)} (${j.progress.done}/${j.progress.total})</li>`).join("") || "<li>none yet</li>";
+  } catch (err) { /* the list is a convenience */ }
+}
+
+async function loadDefaults() {
+  try {
+    const h = await (await fetch("/v1/health")).json();
+    state.maxSettings = h.max_grid_settings;
+    const sel = $("pattern"); sel.innerHTML = "";
+    for (const p of h.patterns) {
+      const o = document.createElement("option"); o.value = p; o.textContent = p.replaceAll("_", " ");
+      if (p === "four_point_alternating") o.selected = true; sel.appendChild(o);
+    }
+    if (h.knee_defaults) for (const p of ["k_s", "k_w", "t_c"]) if (h.knee_defaults[p] !== undefined) $(p).value = h.knee_defaults[p];
+  } catch (err) { /* keep the built-in defaults */ }
+}
+
+document.addEventListener("DOMContentLoaded", async () => {
+  $("sweep-form").addEventListener("submit", submit);
+  $("sweep-form").addEventListener("input", scheduleValidate);
+  $("sweep-form").addEventListener("change", scheduleValidate);
+  $("cancel").addEventListener("click", cancel);
+  $("setting-pick").addEventListener("change", showSetting);
+  $("recent-list").addEventListener("click", (ev) => {
+    const a = ev.target.closest("a[data-job]"); if (!a) return; ev.preventDefault(); follow(a.dataset.job);
+  });
+  await loadDefaults();
+  validate();
+  loadRecent();
+  const job = new URLSearchParams(location.search).get("job");
+  if (job) follow(job);
+});
