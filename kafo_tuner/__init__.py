@@ -5,6 +5,7 @@ from .model import CrutchModel, build_model
 from .predict import predict
 from .prediction import Prediction
 from .subject import Device, Subject
+from .sweep import sweep
 
-__all__ = ["CrutchModel", "Device", "KneeTrajectory", "Prediction", "Subject", "build_model", "predict"]
+__all__ = ["CrutchModel", "Device", "KneeTrajectory", "Prediction", "Subject", "build_model", "predict", "sweep"]
 __version__ = "0.1.0"
