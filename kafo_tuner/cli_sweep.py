@@ -42,9 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 class ProgressBar:
     """A one-line text progress bar on a terminal, plain lines otherwise."""
 
-    def __init__(self, stream: TextIO = sys.stderr, width: int = 30) -> None:
-        self.stream, self.width = stream, width
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+    def __init__(self, stream: TextIO | None = None, width: int = 30) -> None:
+        self.stream, self.width = stream if stream is not None else sys.stderr, width
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.started = time.monotonic()
 
     def __call__(self, event) -> None:

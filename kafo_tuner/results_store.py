@@ -30,7 +30,7 @@ CACHE_ENV = "KAFO_CACHE_DIR"
 KEY_SCHEMA = "kafo-prediction-key/1"
 _PACKAGE_DIR = Path(__file__).resolve().parent
 # Modules that shape only presentation or orchestration; editing them keeps stored results valid.
-_NOT_RESULT_DETERMINING = {"sweep.py", "results_store.py", "dashboard.py", "cli.py"}
+_NOT_RESULT_DETERMINING = {"__init__.py", "sweep.py", "results_store.py", "dashboard.py", "cli.py"}
 
 
 def default_cache_dir() -> Path:

@@ -110,7 +110,7 @@ def test_sweep_from_the_form_to_the_dashboard(server, page):
     page.wait_for_selector('body[data-dashboard="ready"]', timeout=120_000)
     page.wait_for_selector('body[data-setting]', timeout=120_000)
     assert page.locator("#rec-title").inner_text().startswith(("Recommended", "No recommendation"))
-    assert "eligible" in page.locator("#recommendation .rule").inner_text()
+    assert "eligible" in page.locator("#recommendation .rule").text_content()  # inside a closed <details>
     assert page.locator("#fig-measures .main-svg").count() > 0
     assert page.locator("#fig-change .main-svg").count() > 0
     assert page.locator("#settings-table tr").count() == 3
