@@ -102,10 +102,12 @@ class SweepGrid(BaseModel):
 
     @property
     def swept(self) -> list[str]:
-        """Parameters that take more than one value (all given ones if none does)."""
+        """Parameters that take more than one value; for a single setting k_a and any non-default value."""
         given = [p for p in PARAMETERS if getattr(self, p) is not None]
         multi = [p for p in given if len(getattr(self, p)) > 1]
-        return multi or given
+        if multi:
+            return multi
+        return [p for p in given if p == "k_a" or getattr(self, p)[0] != KNEE_DEFAULTS[p]] or given
 
     @property
     def size(self) -> int:
