@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from api.testing import prepare_cache
+
 from kafo_tuner import Subject, build_model
 
 
@@ -20,3 +22,12 @@ def sci_model(sci_subject):
 @pytest.fixture(scope="session")
 def healthy_model():
     return build_model(Subject(mass_kg=54.0, height_m=1.62, sex="female"))
+
+
+@pytest.fixture(scope="module")
+def kafo_cache(tmp_path_factory):
+    """One results cache for the whole test session (same path from every module), set as KAFO_CACHE_DIR."""
+    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("KAFO_CACHE_DIR", str(path))
+        yield path

@@ -35,14 +35,9 @@ SCI = {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}
 SMALL = {"subject": SCI, "grid": {"k_a": [30]}, "mesh": "coarse"}
 SOLVE_TIMEOUT_S = 1500.0  # the first prediction of a subject may have to make its reference cycle
 
+pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (tests/conftest.py)
 
-@pytest.fixture(scope="module", autouse=True)
-def kafo_cache(tmp_path_factory):
-    """One results cache for the whole test session (same path from every test module)."""
-    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("KAFO_CACHE_DIR", str(path))
-        yield path
+
 
 
 def _client(tmp_path: Path, cache: Path, **kw) -> TestClient:

@@ -9,7 +9,6 @@ import sys
 
 import pytest
 
-from api.testing import prepare_cache
 from kafo_tuner.cli import main
 
 try:
@@ -21,14 +20,9 @@ except ImportError:  # pragma: no cover
 
 SUBJECT = ["--mass", "72", "--height", "1.72", "--sex", "male"]
 
+pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (tests/conftest.py)
 
-@pytest.fixture(scope="module", autouse=True)
-def kafo_cache(tmp_path_factory):
-    """One results cache for the whole test session (same path from every test module)."""
-    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("KAFO_CACHE_DIR", str(path))
-        yield path
+
 
 
 @pytest.mark.parametrize("args, words", [

@@ -12,7 +12,6 @@ import time
 import pytest
 from pydantic import ValidationError
 
-from api.testing import prepare_cache
 from kafo_tuner import Device, Subject
 from kafo_tuner.measures import Bilateral, ClinicalMeasures
 from kafo_tuner.results_store import ResultStore, engine_version, request_key
@@ -27,14 +26,9 @@ except ImportError:  # pragma: no cover - only before the prediction engine exis
     ENGINE = False
 needs_engine = pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
 
+pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (tests/conftest.py)
 
-@pytest.fixture(scope="module", autouse=True)
-def kafo_cache(tmp_path_factory):
-    """One results cache for the whole test session (same path from every test module)."""
-    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("KAFO_CACHE_DIR", str(path))
-        yield path
+
 
 
 # ----------------------------------------------------------------------------- grids

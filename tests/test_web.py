@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from api.testing import prepare_cache, running_server
+from api.testing import running_server
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -29,17 +29,10 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
 TIMEOUT_MS = 1_500_000
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
-pytestmark = pytest.mark.skipif(not shutil.which(CHROMIUM) and not Path(CHROMIUM).exists(),
-                                reason=f"no Chromium at {CHROMIUM} (apt-get install chromium)")
+pytestmark = [pytest.mark.usefixtures("kafo_cache"), pytest.mark.skipif(not shutil.which(CHROMIUM) and not Path(CHROMIUM).exists(),
+                                reason=f"no Chromium at {CHROMIUM} (apt-get install chromium)")]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def kafo_cache(tmp_path_factory):
-    """One results cache for the whole test session (same path from every test module)."""
-    path = prepare_cache(tmp_path_factory.getbasetemp() / "kafo-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("KAFO_CACHE_DIR", str(path))
-        yield path
 
 
 @pytest.fixture(scope="module")
