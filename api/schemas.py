@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from kafo_tuner.knee import KneeTrajectory
 from kafo_tuner.patterns import available_patterns
 from kafo_tuner.subject import Device, Subject
-from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepGrid, SweepResult,
+from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, LegGrid, SweepGrid, SweepResult,
                               Thresholds, require_valid)
 
 JobStatusName = Literal["queued", "running", "done", "failed", "cancelled"]
@@ -24,6 +24,23 @@ def _knee_error(params: dict[str, float]) -> str | None:
     return None
 
 
+def _check_each_value(values: list[float] | None, field_name: str) -> list[float] | None:
+    for i, v in enumerate(values or []):
+        error = _knee_error({**KNEE_DEFAULTS, field_name: v})
+        if error:
+            raise ValueError(f"value {i} ({v:g}) is not allowed: {error}")
+    return values
+
+
+class StrictLegGrid(LegGrid):
+    """One leg's values, each checked on its own (k_a in [0, 90] deg, t_c > 0)."""
+
+    @field_validator("k_a", "t_c")
+    @classmethod
+    def _each_value(cls, values: list[float] | None, info: Any) -> list[float] | None:
+        return _check_each_value(values, info.field_name)
+
+
 class StrictSweepGrid(SweepGrid):
     """A grid whose every setting must be a valid knee trajectory (the API refuses, not reports)."""
 
@@ -31,17 +48,19 @@ class StrictSweepGrid(SweepGrid):
         "description": (f"Values to try per knee-trajectory parameter (Cartesian product, at most {MAX_SETTINGS} "
                         f"settings). Omitted parameters keep their default: k_a {KNEE_DEFAULTS['k_a']:g} deg, "
                         f"k_s {KNEE_DEFAULTS['k_s']:g}, k_w {KNEE_DEFAULTS['k_w']:g}, t_c {KNEE_DEFAULTS['t_c']:g} s. "
-                        "Every combination must keep the knee phase monotonic (one flexion peak)."),
-        "examples": [{"k_a": [20, 30, 40, 50]}, {"k_a": [30, 40], "t_c": [0.6, 0.7]}]})
+                        "Every combination must keep the knee phase monotonic (one flexion peak). With `left`, one "
+                        "trajectory per leg."),
+        "examples": [{"k_a": [20, 30, 40, 50]}, {"k_a": [30, 40], "t_c": [0.6, 0.7]},
+                     {"k_a": [30, 40], "left": {"k_a": [20]}}]})
+
+    left: StrictLegGrid | None = Field(None, description="The left leg's values, when its trajectory differs from "
+                                                         "the right leg's; the top-level lists are then the right "
+                                                         "leg's (every right setting meets every left setting).")
 
     @field_validator("k_a", "t_c")
     @classmethod
     def _each_value(cls, values: list[float] | None, info: Any) -> list[float] | None:
-        for i, v in enumerate(values or []):
-            error = _knee_error({**KNEE_DEFAULTS, info.field_name: v})
-            if error:
-                raise ValueError(f"value {i} ({v:g}) is not allowed: {error}")
-        return values
+        return _check_each_value(values, info.field_name)
 
     @model_validator(mode="after")
     def _every_setting_valid(self) -> "StrictSweepGrid":

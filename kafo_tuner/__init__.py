@@ -1,11 +1,13 @@
 """kafo-tuner: predict crutch-assisted walking with an active KAFO and choose its knee setting."""
 
-from .knee import KneeTrajectory
+from .knee import KneeTrajectory, PerLegKnee
 from .model import CrutchModel, build_model
 from .predict import predict
 from .prediction import Prediction
+from .progress import StopSolve
 from .subject import Device, Subject
 from .sweep import sweep
 
-__all__ = ["CrutchModel", "Device", "KneeTrajectory", "Prediction", "Subject", "build_model", "predict", "sweep"]
+__all__ = ["CrutchModel", "Device", "KneeTrajectory", "PerLegKnee", "Prediction", "StopSolve", "Subject", "build_model",
+           "predict", "sweep"]
 __version__ = "0.1.0"

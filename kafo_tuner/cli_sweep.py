@@ -27,6 +27,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     k.add_argument("--ks", type=float, nargs="+", default=None, metavar="K_S", help="peak displacement k_s")
     k.add_argument("--kw", type=float, nargs="+", default=None, metavar="K_W", help="peak width k_w")
     k.add_argument("--tc", type=float, nargs="+", default=None, metavar="SEC", help="flexion-extension time t_c, s")
+    left = p.add_argument_group("left leg (only to give the left knee its own trajectory; the lists above are then "
+                                "the right leg's)")
+    for flag, meta, text in (("ka", "DEG", "k_a, degrees"), ("ks", "K_S", "k_s"), ("kw", "K_W", "k_w"),
+                             ("tc", "SEC", "t_c, s")):
+        left.add_argument(f"--left-{flag}", type=float, nargs="+", default=None, metavar=meta,
+                          help=f"left knee's {text}")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern (default four_point_alternating)")
     p.add_argument("--mesh", default="default", choices=("default", "coarse"), help="collocation mesh (coarse = fast)")
     p.add_argument("--out", required=True, help="output directory (created)")
@@ -80,7 +86,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     subject, device = subject_and_device(args)
     given = {"k_a": args.ka, "k_s": args.ks, "k_w": args.kw, "t_c": args.tc}
-    grid = SweepGrid.model_validate({k: v for k, v in given.items() if v is not None} or {"k_a": [20, 30, 40, 50]})
+    request = {k: v for k, v in given.items() if v is not None} or {"k_a": [20, 30, 40, 50]}
+    left = {"k_a": args.left_ka, "k_s": args.left_ks, "k_w": args.left_kw, "t_c": args.left_tc}
+    if any(v is not None for v in left.values()):
+        request["left"] = {k: v for k, v in left.items() if v is not None}
+    grid = SweepGrid.model_validate(request)
     require_valid(grid)
     load_pattern(args.pattern)  # ValueError listing the known patterns
     if args.workers < 1:

@@ -34,10 +34,12 @@ def _x_axis(result: SweepResult) -> tuple[list[Any], str, bool]:
     """x values of the settings, axis title, numeric or categorical."""
     if len(result.swept) == 1:
         p = result.swept[0]
-        unit = {"k_a": " (deg)", "t_c": " (s)"}.get(p, "")
+        base = p.removeprefix("left_")
+        unit = {"k_a": " (deg)", "t_c": " (s)"}.get(base, "")
         titles = {"k_a": "maximum knee flexion k_a", "k_s": "peak displacement k_s", "k_w": "peak width k_w",
                   "t_c": "flexion-extension time t_c"}
-        return [s.parameters[p] for s in result.settings], titles[p] + unit, True
+        side = "left knee: " if p.startswith("left_") else ""
+        return [s.parameters[p] for s in result.settings], side + titles[base] + unit, True
     return [s.label for s in result.settings], "knee setting", False
 
 

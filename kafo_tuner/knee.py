@@ -207,3 +207,50 @@ class KneeTrajectory(BaseModel):
         """Analytic d2 theta / dt2 as a CasADi expression (valid for 0 <= t <= t_c)."""
         import casadi as ca
         return self._theta_ddot_expr(t, ca.sin, ca.cos)
+
+
+class PerLegKnee(BaseModel):
+    """A separate knee trajectory per leg (``None`` = that knee stays locked), e.g. after an asymmetric injury."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    right: KneeTrajectory | None = Field(None, description="Right knee's trajectory in its swing; null = locked.")
+    left: KneeTrajectory | None = Field(None, description="Left knee's trajectory in its swing; null = locked.")
+
+    def side(self, side: str) -> KneeTrajectory | None:
+        """The trajectory of side ``'r'`` or ``'l'``."""
+        return {"r": self.right, "l": self.left}[side]
+
+
+KneeSetting = KneeTrajectory | PerLegKnee | None
+"""What a prediction imposes on the knees: one trajectory for both legs, one per leg, or locked (None)."""
+
+
+def knee_for_side(setting: KneeSetting, side: str) -> KneeTrajectory | None:
+    """The moving trajectory of one leg (``'r'``/``'l'``) under a setting; None when that knee is locked."""
+    knee = setting.side(side) if isinstance(setting, PerLegKnee) else setting
+    return None if knee is None or knee.is_locked else knee
+
+
+def is_locked_setting(setting: KneeSetting) -> bool:
+    """True when neither knee moves."""
+    return knee_for_side(setting, "r") is None and knee_for_side(setting, "l") is None
+
+
+def knee_setting_from_dict(data: dict[str, Any] | None) -> KneeSetting:
+    """Inverse of ``model_dump`` for either kind of setting (a dict with ``right``/``left`` is per leg)."""
+    if not data:
+        return None
+    if "right" in data or "left" in data:
+        return PerLegKnee.model_validate(data)
+    return KneeTrajectory.model_validate(data)
+
+
+def describe_setting(setting: KneeSetting) -> str:
+    """Short human description, e.g. 'k_a=30 deg, t_c=0.7 s' or 'right k_a=30 deg, t_c=0.7 s; left locked'."""
+    def one(k: KneeTrajectory | None) -> str:
+        return "locked" if k is None or k.is_locked else f"k_a={k.k_a:g} deg, t_c={k.t_c:g} s"
+
+    if isinstance(setting, PerLegKnee):
+        return f"right {one(setting.right)}; left {one(setting.left)}"
+    return "locked knee" if setting is None or setting.is_locked else one(setting)

@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .contact import crutch_tip_force_function, foot_unit_force_function
-from .knee import KneeTrajectory
+from .knee import KneeSetting, knee_for_side
 from .model import CrutchModel, point_wrench
 from .patterns import CONTACTS, CrutchPattern
 
@@ -81,7 +81,7 @@ class Mesh:
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4)}  # intervals per swing, per multiple support
 
 
-def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeTrajectory | None,
+def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting,
                mesh: str = "default", duration_tolerance: float = 0.3) -> Mesh:
     """Segments for one cycle: intervals per swing and per multiple support from ``MESH_SIZES``.
 
@@ -102,9 +102,9 @@ def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeTrajectory | No
             continue
         n_knee = max(n - max(1, n // 6), 1)
         n_rest = n - n_knee
-        moving = knee is not None and not knee.is_locked
-        if moving:
-            t_c = knee.t_c
+        leg_knee = knee_for_side(knee, ph.knee)
+        if leg_knee is not None:
+            t_c = leg_knee.t_c
             rest_guess = max(d_ref - t_c, 0.05)
             rest_hi = max(hi * d_ref - t_c, 0.15)
             segments.append(MeshSegment(i, ph.name + " (knee cycle)", n_knee, stance, ph.knee, t_c, (t_c, t_c)))
@@ -119,17 +119,16 @@ def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeTrajectory | No
     return Mesh(tuple(segments))
 
 
-def prescribed_knees(mesh: Mesh, knee: KneeTrajectory | None) -> dict[str, np.ndarray]:
+def prescribed_knees(mesh: Mesh, knee: KneeSetting) -> dict[str, np.ndarray]:
     """Knee q, qd, qdd at every node, (3, N+1) per knee coordinate: theta(t) in its knee cycle, else 0."""
     N = mesh.n_intervals
     out = {k: np.zeros((3, N + 1)) for k in KNEES}
-    if knee is None or knee.is_locked:
-        return out
     k0 = 0
     for seg in mesh.segments:
-        if seg.knee_side is not None:
-            t = np.arange(seg.n + 1) * knee.t_c / seg.n
-            vals = np.vstack([knee.theta(t), knee.theta_dot(t), knee.theta_ddot(t)])
+        leg_knee = knee_for_side(knee, seg.knee_side) if seg.knee_side is not None else None
+        if leg_knee is not None:
+            t = np.arange(seg.n + 1) * leg_knee.t_c / seg.n
+            vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
             vals[:, -1] = 0.0  # end of the knee cycle: locked again
             out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n + 1] = vals
         k0 += seg.n
@@ -329,7 +328,7 @@ class ProblemSpec:
     """Everything that defines one problem besides the model: mesh, knee, bounds, targets, cost."""
 
     mesh: Mesh
-    knee: KneeTrajectory | None
+    knee: KneeSetting
     bounds: Bounds
     speed_ref_m_s: float
     stride_ref_m: float

@@ -13,11 +13,11 @@ import numpy as np
 import pinocchio as pin
 
 from .contact import crutch_tip_force, foot_unit_force
-from .knee import KneeTrajectory
+from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
 from .measures import compute_measures
 from .model import CrutchModel, build_model
-from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, CrutchOCP, Guess, NodeFunctions, ProblemSpec, build_mesh,
-                  default_bounds)
+from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
+                  build_mesh, default_bounds)
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
@@ -44,12 +44,14 @@ def hip_limits(reference: ReferenceCycle, hip_capacity: float) -> dict[str, floa
     return {h: reference.hip_peak_torques_nm[h] / hip_capacity for h in HIPS}
 
 
-def predict(subject: Subject, device: Device | None = None, knee: KneeTrajectory | None = None,
+def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = None,
             pattern: str = "four_point_alternating", warm_start: Prediction | None = None, mesh: str = "default",
             progress: ProgressFn | None = None, cost: Mapping[str, float] | None = None,
             reference: ReferenceCycle | None = None, log: Callable[[str], None] = lambda s: None,
             ipopt_options: dict | None = None) -> Prediction:
     """Predict one gait cycle; ``knee=None`` is the locked knee. Never raises for a solver failure.
+
+    ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
 
     The result carries ``converged``, ``status`` and the independent ``check``; a setting the
     motor or the hips cannot produce ends with ``infeasible_reason`` set.
@@ -74,28 +76,54 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeTrajectory
     # term scales from the reference (locked knee, same mesh), so every setting has the same objective
     locked_spec = ProblemSpec(build_mesh(pat, ref.cycle_s, None, mesh), None, bounds, targets.speed_m_s,
                               targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track)
-    locked = ocp if knee is None or knee.is_locked else CrutchOCP(model, locked_spec, nodes)
+    locked = ocp if is_locked_setting(knee) else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
     start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, mesh, ref.cycle_s, knee)
     x0 = ocp.pack(start)
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
-        f"knee {'locked' if knee is None else knee.model_dump()}")
-    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options)
+        f"knee {describe_setting(knee)}")
+    lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh)
+    if lam_g0 is not None:
+        log("predict: warm start with the neighbouring solution's multipliers")
+    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
     return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
 
 
+def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP,
+                      mesh_name: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The previous solution's IPOPT multipliers when it was solved on the same problem layout."""
+    mult = (warm_start.extra.get("multipliers") if warm_start is not None else None) or {}
+    if not warm_start or warm_start.mesh != mesh_name or not warm_start.converged or not mult:
+        return None, None
+    lam_g, lam_x = np.asarray(mult.get("lam_g", []), float), np.asarray(mult.get("lam_x", []), float)
+    if lam_g.shape != (ocp.g.shape[0],) or lam_x.shape != (ocp.x.shape[0],):
+        return None, None
+    return lam_g, lam_x
+
+
+def _guess_of(pred: Prediction) -> Guess:
+    """A prediction's nodes as a ``Guess`` (physical units)."""
+    return Guess(pred.q, pred.qd, pred.qdd, pred.tau,
+                 np.column_stack([np.hstack([pred.grf[c], pred.grf_moments[c]]) if c.startswith("foot") else pred.grf[c]
+                                  for c in CONTACTS]),
+                 np.asarray(pred.extra.get("jerk", np.zeros_like(pred.q))),
+                 np.asarray(pred.extra.get("taud", np.zeros_like(pred.tau))),
+                 np.asarray(pred.durations), pred.stride_m)
+
+
 def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh, mesh_name: str,
-                   cycle_s: float, knee: KneeTrajectory | None) -> Guess:
-    """The reference on this mesh, or a previous prediction's nodes when it has the same layout."""
+                   cycle_s: float, knee: KneeSetting) -> Guess:
+    """The reference on this mesh, or a previous prediction's nodes (interpolated if it was on another mesh)."""
+    source_mesh = None
+    if warm_start is not None and warm_start.mesh in MESH_SIZES and warm_start.mesh != mesh_name:
+        source_mesh = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
     if warm_start is not None and warm_start.mesh == mesh_name and warm_start.q.shape[0] == ref_on_mesh.q.shape[0]:
-        g = Guess(warm_start.q, warm_start.qd, warm_start.qdd, warm_start.tau,
-                  np.column_stack([np.hstack([warm_start.grf[c], warm_start.grf_moments[c]])
-                                   if c.startswith("foot") else warm_start.grf[c] for c in CONTACTS]),
-                  np.asarray(warm_start.extra.get("jerk", np.zeros_like(warm_start.q))),
-                  np.asarray(warm_start.extra.get("taud", np.zeros_like(warm_start.tau))),
-                  np.asarray(warm_start.durations), warm_start.stride_m)
+        g = _guess_of(warm_start)
+    elif source_mesh is not None and len(source_mesh.segments) == len(problem_mesh.segments) \
+            and source_mesh.n_intervals + 1 == warm_start.q.shape[0]:
+        g = resample(_guess_of(warm_start), source_mesh, problem_mesh)  # continuation from another mesh
     else:
         g = Guess(**{k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for k, v in vars(ref_on_mesh).items()})
     # durations: keep the guess, but the knee-cycle segments take t_c exactly
@@ -108,7 +136,7 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
 
 
 def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subject, device: Device,
-              knee: KneeTrajectory | None, pattern: str, mesh_name: str, limits: Mapping[str, float]) -> Prediction:
+              knee: KneeSetting, pattern: str, mesh_name: str, limits: Mapping[str, float]) -> Prediction:
     mesh = ocp.spec.mesh
     time = mesh.node_times(sol.durations)
     stance = {c: mesh.node_stance(c) for c in CONTACTS}
@@ -145,11 +173,13 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         device=device.model_dump(), pattern=pattern, mesh=mesh_name, durations=np.asarray(sol.durations),
         stride_m=sol.stride_m, infeasible_reason=infeasible,
         extra={"jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
-               "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales})
+               "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales,
+               # IPOPT multipliers of the scaled problem: a neighbouring setting warm-starts from them
+               "multipliers": {"lam_g": out.lam_g.tolist(), "lam_x": out.lam_x.tolist()}})
 
 
 def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits: Mapping[str, float],
-                            knee: KneeTrajectory | None) -> str:
+                            knee: KneeSetting) -> str:
     """Why the solver stopped: the torques the last iterate's motion demands (recomputed by Pinocchio) vs their bounds."""
     over = []
     demand = check.get("torque_demand_nm", {})
@@ -162,16 +192,17 @@ def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits:
         if need > lim:
             over.append(f"{h} needs {need:.1f} N m, above the hip capacity bound {lim:.1f} N m")
     evidence = "; ".join(over) if over else "no torque above its bound at the last iterate"
-    setting = "locked knee" if knee is None else f"k_a={knee.k_a:g} deg, t_c={knee.t_c:g} s"
+    setting = describe_setting(knee)
     return f"no feasible gait found for {setting} (IPOPT: {status}); {evidence}"
 
 
-def _knee_targets(knee: KneeTrajectory | None, time: np.ndarray, stance: Mapping[str, np.ndarray]) -> dict:
+def _knee_targets(setting: KneeSetting, time: np.ndarray, stance: Mapping[str, np.ndarray]) -> dict:
     """theta(t) from each foot's swing start (from the contact schedule and node times), 0 elsewhere."""
     out = {}
     for side in ("r", "l"):
         target = np.zeros(len(time))
-        if knee is not None and not knee.is_locked:
+        knee = knee_for_side(setting, side)
+        if knee is not None:
             on = np.asarray(stance[f"foot_{side}"], bool)
             starts = np.where(on[:-1] & ~on[1:])[0] + 1
             t0 = time[starts[0]]

@@ -8,6 +8,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
+from .knee import describe_setting, knee_setting_from_dict
 from .prediction import ROTATIONAL, Prediction
 
 LEG_AND_TRUNK = ("hip_flexion_r", "hip_flexion_l", "hip_adduction_r", "hip_adduction_l", "knee_angle_r",
@@ -39,7 +40,7 @@ def prediction_figure(pred: Prediction) -> go.Figure:
 
 
 def _title(pred: Prediction) -> str:
-    knee = "locked knee" if not pred.knee else f"k_a={pred.knee['k_a']:g} deg"
+    knee = describe_setting(knee_setting_from_dict(pred.knee))
     state = "converged, check passed" if pred.usable else f"NOT USABLE ({pred.status}, check passed={pred.check.get('passed')})"
     m = pred.measures
     meas = "" if m is None else (f" | clearance R/L {100 * m.foot_clearance_m.right:.1f}/{100 * m.foot_clearance_m.left:.1f} cm,"

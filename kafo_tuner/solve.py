@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
 
 import casadi as ca
 import numpy as np
 
 from .ocp import CrutchOCP
-
-ProgressFn = Callable[[int, dict], None]
+from .progress import ProgressFn, StopSolve
 
 IPOPT_DEFAULTS = {
     "ipopt.linear_solver": "mumps",
@@ -29,6 +27,18 @@ IPOPT_DEFAULTS = {
     "print_time": False,
 }
 
+# Starting from a neighbouring solution and its multipliers: keep the point (tiny bound push) and
+# start the barrier parameter small, so IPOPT does not walk back to the central path first.
+WARM_START_OPTIONS = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_bound_frac": 1e-6,
+    "ipopt.warm_start_slack_bound_push": 1e-6,
+    "ipopt.warm_start_slack_bound_frac": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+    "ipopt.mu_init": 1e-4,
+}
+
 
 @dataclass
 class SolveOutcome:
@@ -36,6 +46,7 @@ class SolveOutcome:
 
     x: np.ndarray
     lam_g: np.ndarray
+    lam_x: np.ndarray
     converged: bool
     status: str
     iterations: int
@@ -49,12 +60,12 @@ class _IterationReporter(ca.Callback):
 
     def __init__(self, nx: int, ng: int) -> None:
         ca.Callback.__init__(self)
-        self.nx, self.ng, self.fn, self.it = nx, ng, None, 0
+        self.nx, self.ng, self.fn, self.it, self.stop = nx, ng, None, 0, None
         self.construct("iteration_reporter", {})
 
     def start(self, fn: ProgressFn | None) -> None:
         """Route the next solve's iterations to ``fn`` (None: report nothing)."""
-        self.fn, self.it = fn, 0
+        self.fn, self.it, self.stop = fn, 0, None
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -84,6 +95,9 @@ class _IterationReporter(ca.Callback):
             return [0]
         try:
             self.fn(self.it, {"objective": float(arg[1])})
+        except StopSolve as stop:  # a non-zero return makes IPOPT stop (User_Requested_Stop)
+            self.stop = stop
+            return [1]
         except Exception:  # a failing progress display must never stop the solve
             pass
         return [0]
@@ -112,29 +126,37 @@ def _solver(ocp: CrutchOCP, opts: dict) -> tuple[ca.Function, "_IterationReporte
 
 
 def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None,
-              options: dict | None = None, lam_g0: np.ndarray | None = None) -> SolveOutcome:
-    """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering); never raises on non-convergence."""
+              options: dict | None = None, lam_g0: np.ndarray | None = None,
+              lam_x0: np.ndarray | None = None) -> SolveOutcome:
+    """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering); never raises on non-convergence.
+
+    The only exception is ``StopSolve`` raised by ``progress``: IPOPT stops at that iteration and
+    the exception propagates.
+
+    Given the multipliers of a neighbouring solution (``lam_g0``, ``lam_x0``), IPOPT starts from
+    them with a small barrier parameter (``WARM_START_OPTIONS``) instead of re-centring.
+    """
     opts = dict(IPOPT_DEFAULTS)
+    warm = lam_g0 is not None and lam_x0 is not None
+    if warm:
+        opts.update(WARM_START_OPTIONS)
     opts.update(options or {})
     opts["expand"] = True
-    if lam_g0 is not None:
-        opts["ipopt.warm_start_init_point"] = "yes"
-        opts.setdefault("ipopt.warm_start_bound_push", 1e-6)
-        opts.setdefault("ipopt.warm_start_mult_bound_push", 1e-6)
-        opts.setdefault("ipopt.mu_init", 1e-4)
     solver, reporter = _solver(ocp, opts)
     reporter.start(progress)
     t0 = time.perf_counter()
     args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
-    if lam_g0 is not None:
-        args["lam_g0"] = lam_g0
+    if warm:
+        args["lam_g0"], args["lam_x0"] = lam_g0, lam_x0
     sol = solver(**args)
     elapsed = time.perf_counter() - t0
+    if reporter.stop is not None:
+        raise reporter.stop
     stats = solver.stats()
     x = np.array(sol["x"]).ravel()
     g = np.array(sol["g"]).ravel()
     viol = float(max(np.max(ocp.lbg - g, initial=0.0), np.max(g - ocp.ubg, initial=0.0)))
     status = stats.get("return_status", "unknown")
     converged = bool(stats.get("success", False)) and status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-    return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), converged, status, int(stats.get("iter_count", -1)),
+    return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel(), converged, status, int(stats.get("iter_count", -1)),
                         elapsed, float(sol["f"]), viol)

@@ -29,7 +29,8 @@ from typing import Any, Callable, Iterable, Literal, Mapping, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .knee import KneeTrajectory
+from .knee import KneeTrajectory, PerLegKnee, knee_setting_from_dict
+from .progress import StopSolve
 from .measures import ClinicalMeasures
 from .results_store import ResultStore, engine_version, request_key
 from .subject import Device, Subject
@@ -57,12 +58,10 @@ RULE = (
 
 # ============================================================================ inputs
 
-class SweepGrid(BaseModel):
+class LegGrid(BaseModel):
     """Values to try per knee-trajectory parameter; omitted parameters keep their default value."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False,
-                              json_schema_extra={"examples": [{"k_a": [20, 30, 40, 50]},
-                                                              {"k_a": [30, 40], "t_c": [0.6, 0.7]}]})
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     k_a: list[float] | None = Field(None, max_length=MAX_SETTINGS,
                                     description="Maximum knee flexion values, degrees (0 to 90; 30 if omitted).")
@@ -85,34 +84,78 @@ class SweepGrid(BaseModel):
             raise ValueError(f"values must be distinct, {', '.join(f'{v:g}' for v in dup)} given more than once")
         return values
 
-    @model_validator(mode="after")
-    def _size(self) -> "SweepGrid":
-        given = [p for p in PARAMETERS if getattr(self, p) is not None]
-        if not given:
-            raise ValueError(f"grid is empty: give a list of values for at least one of {', '.join(PARAMETERS)}")
-        n = math.prod(len(getattr(self, p)) for p in given)
-        if n > MAX_SETTINGS:
-            raise ValueError(f"grid has {n} settings (product of the list lengths); at most {MAX_SETTINGS} allowed")
-        return self
+    @property
+    def given(self) -> list[str]:
+        return [p for p in PARAMETERS if getattr(self, p) is not None]
 
     def values(self) -> dict[str, list[float]]:
         """Every parameter's values, defaults filled in for omitted ones."""
         return {p: list(getattr(self, p)) if getattr(self, p) is not None else [float(KNEE_DEFAULTS[p])]
                 for p in PARAMETERS}
 
-    @property
-    def swept(self) -> list[str]:
+    def _swept(self) -> list[str]:
         """Parameters that take more than one value; for a single setting k_a and any non-default value."""
-        given = [p for p in PARAMETERS if getattr(self, p) is not None]
-        multi = [p for p in given if len(getattr(self, p)) > 1]
+        multi = [p for p in self.given if len(getattr(self, p)) > 1]
         if multi:
             return multi
-        return [p for p in given if p == "k_a" or getattr(self, p)[0] != KNEE_DEFAULTS[p]] or given
+        return [p for p in self.given if p == "k_a" or getattr(self, p)[0] != KNEE_DEFAULTS[p]] or self.given
+
+    @property
+    def combinations(self) -> int:
+        """Settings of this leg alone."""
+        return math.prod(len(v) for v in LegGrid.values(self).values())
+
+
+class SweepGrid(LegGrid):
+    """Knee settings to try: the product of the listed values, the same trajectory on both legs.
+
+    With ``left`` given, the top-level lists are the right leg's and ``left`` lists the left leg's
+    values: every right setting is combined with every left setting (one trajectory per leg).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False,
+                              json_schema_extra={"examples": [{"k_a": [20, 30, 40, 50]},
+                                                              {"k_a": [30, 40], "t_c": [0.6, 0.7]},
+                                                              {"k_a": [30, 40], "left": {"k_a": [20]}}]})
+
+    left: LegGrid | None = Field(None, description="The left leg's values, when its trajectory differs from the "
+                                                   "right leg's; the top-level lists are then the right leg's.")
+
+    @model_validator(mode="after")
+    def _size(self) -> "SweepGrid":
+        if not self.given:
+            raise ValueError(f"grid is empty: give a list of values for at least one of {', '.join(PARAMETERS)}")
+        if self.left is not None and not self.left.given:
+            raise ValueError(f"left grid is empty: give values for at least one of {', '.join(PARAMETERS)}")
+        n = self.size
+        if n > MAX_SETTINGS:
+            raise ValueError(f"grid has {n} settings (product of the list lengths); at most {MAX_SETTINGS} allowed")
+        return self
+
+    @property
+    def per_leg(self) -> bool:
+        return self.left is not None
+
+    def values(self) -> dict[str, list[float]]:
+        """Every parameter's values (defaults filled in); per leg, the left leg's under ``left_<name>``."""
+        out = super().values()
+        if self.left is not None:
+            out.update({f"left_{p}": v for p, v in self.left.values().items()})
+        return out
+
+    @property
+    def swept(self) -> list[str]:
+        """Parameters that take more than one value (the left leg's as ``left_<name>``)."""
+        if self.left is None:
+            return self._swept()
+        right = [p for p in self.given if len(getattr(self, p)) > 1]
+        left = [f"left_{p}" for p in self.left.given if len(getattr(self.left, p)) > 1]
+        return right + left or self._swept() + [f"left_{p}" for p in self.left._swept()]
 
     @property
     def size(self) -> int:
         """Number of settings."""
-        return math.prod(len(v) for v in self.values().values())
+        return self.combinations * (self.left.combinations if self.left is not None else 1)
 
 
 @dataclass(frozen=True)
@@ -122,35 +165,56 @@ class PlannedSetting:
     index: int
     label: str
     parameters: dict[str, float]
-    knee: KneeTrajectory | None
+    knee: KneeTrajectory | PerLegKnee | None
     error: str | None
 
 
 def _fmt(p: str, v: float) -> str:
-    return f"{p}={v:g}{' ' + _UNITS[p] if _UNITS[p] else ''}"
+    base = p.removeprefix("left_")
+    return f"{base}={v:g}{' ' + _UNITS[base] if _UNITS[base] else ''}"
 
 
 def _validation_message(err: ValidationError) -> str:
     return "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
 
 
-def expand_grid(grid: SweepGrid | Mapping[str, Iterable[float]]) -> list[PlannedSetting]:
+def _trajectory(params: Mapping[str, float]) -> tuple[KneeTrajectory | None, str | None]:
+    try:
+        return KneeTrajectory(**params), None
+    except ValidationError as err:
+        return None, _validation_message(err)
+
+
+def expand_grid(grid: SweepGrid | Mapping[str, Any]) -> list[PlannedSetting]:
     """The grid's settings in order (last parameter fastest), invalid ones carrying their reason."""
     grid = grid if isinstance(grid, SweepGrid) else SweepGrid.model_validate(
-        {k: list(v) for k, v in dict(grid).items()})
-    values, swept = grid.values(), grid.swept
+        {k: (dict(v) if isinstance(v, Mapping) else list(v)) for k, v in dict(grid).items()})
+    swept = grid.swept
+    right_combos = [dict(zip(PARAMETERS, map(float, c)))
+                    for c in itertools.product(*(LegGrid.values(grid)[p] for p in PARAMETERS))]
+    if grid.left is None:
+        out = []
+        for index, params in enumerate(right_combos):
+            knee, error = _trajectory(params)
+            out.append(PlannedSetting(index, ", ".join(_fmt(p, params[p]) for p in swept), params, knee, error))
+        return out
+    left_combos = [dict(zip(PARAMETERS, map(float, c)))
+                   for c in itertools.product(*(grid.left.values()[p] for p in PARAMETERS))]
+    shown_r = [p for p in swept if not p.startswith("left_")] or ["k_a"]
+    shown_l = [p.removeprefix("left_") for p in swept if p.startswith("left_")] or ["k_a"]
     out = []
-    for index, combo in enumerate(itertools.product(*(values[p] for p in PARAMETERS))):
-        params = dict(zip(PARAMETERS, (float(v) for v in combo)))
-        label = ", ".join(_fmt(p, params[p]) for p in swept)
-        try:
-            out.append(PlannedSetting(index, label, params, KneeTrajectory(**params), None))
-        except ValidationError as err:
-            out.append(PlannedSetting(index, label, params, None, _validation_message(err)))
+    for index, (r, l) in enumerate(itertools.product(right_combos, left_combos)):
+        (kr, er), (kl, el) = _trajectory(r), _trajectory(l)
+        error = "; ".join(f"{side} leg: {e}" for side, e in (("right", er), ("left", el)) if e) or None
+        label = (f"right {', '.join(_fmt(p, r[p]) for p in shown_r)} / "
+                 f"left {', '.join(_fmt(p, l[p]) for p in shown_l)}")
+        params = {**r, **{f"left_{p}": v for p, v in l.items()}}
+        knee = PerLegKnee(right=kr, left=kl) if error is None else None
+        out.append(PlannedSetting(index, label, params, knee, error))
     return out
 
 
-def require_valid(grid: SweepGrid | Mapping[str, Iterable[float]]) -> list[PlannedSetting]:
+def require_valid(grid: SweepGrid | Mapping[str, Any]) -> list[PlannedSetting]:
     """The grid's settings; ValueError naming the rule if any setting is not a valid trajectory."""
     plans = expand_grid(grid)
     bad = [p for p in plans if p.error]
@@ -272,8 +336,8 @@ class SweepEvent:
 
 # ============================================================================ one prediction (runs in a worker)
 
-class _Aborted(Exception):
-    """Raised from the solver's progress callback when the abort marker file exists."""
+class _Aborted(StopSolve):
+    """Raised from the solver's progress callback when the abort marker file exists: IPOPT stops there."""
 
 
 def _worker_name() -> str:
@@ -302,7 +366,7 @@ def solve_request(payload: Mapping[str, Any],
 
         subject = Subject.model_validate(payload["subject"])
         device = Device.model_validate(payload["device"])
-        knee = KneeTrajectory.model_validate(payload["knee"]) if payload.get("knee") else None
+        knee = knee_setting_from_dict(payload.get("knee"))
         warm = Prediction.from_dict(payload["warm_start"]) if payload.get("warm_start") else None
         pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
                        mesh=payload["mesh"], progress=progress)
@@ -562,7 +626,13 @@ def recommend(baseline: SettingResult, settings: list[SettingResult], th: Thresh
 # ============================================================================ the sweep
 
 def _distance(a: Mapping[str, float], b: Mapping[str, float]) -> float:
-    return math.sqrt(sum(((a[p] - b[p]) / _DISTANCE_SCALE[p]) ** 2 for p in PARAMETERS))
+    """Distance between two settings in ``_DISTANCE_SCALE`` units (a missing left-leg value: the locked knee's)."""
+    keys = set(a) | set(b)
+
+    def val(m: Mapping[str, float], k: str) -> float:
+        return m[k] if k in m else _LOCKED_PARAMS[k.removeprefix("left_")]
+
+    return math.sqrt(sum(((val(a, k) - val(b, k)) / _DISTANCE_SCALE[k.removeprefix("left_")]) ** 2 for k in keys))
 
 
 _LOCKED_PARAMS = {"k_a": 0.0, **{p: float(KNEE_DEFAULTS[p]) for p in PARAMETERS if p != "k_a"}}
@@ -597,18 +667,19 @@ class _State:
 
 
 def sweep(subject: Subject, device: Device | None = None,
-          grid: SweepGrid | Mapping[str, Iterable[float]] | None = None, pattern: str = DEFAULT_PATTERN,
+          grid: SweepGrid | Mapping[str, Any] | None = None, pattern: str = DEFAULT_PATTERN,
           mesh: str = "default", *, progress: Callable[[SweepEvent], None] | None = None,
           runner: Runner | None = None, store: ResultStore | str | os.PathLike[str] | None = None,
           thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
           abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False) -> SweepResult:
     """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
 
-    ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``).
+    ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``),
+    the same trajectory on both legs; with a ``left`` sub-grid, one trajectory per leg (``SweepGrid``).
     Invalid settings are reported with their reason, not solved. ``should_stop`` is polled between
     predictions; when it returns True the sweep returns at once with ``cancelled=True``: it creates
     ``abort_marker`` (solves running on this machine stop at their next iteration where the solver
-    allows it) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
+    allows it: IPOPT stops at the iteration the marker is seen) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
     only for a runner that no other sweep shares).
     """
     started = time.perf_counter()

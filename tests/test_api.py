@@ -81,6 +81,8 @@ BAD = [
     ({"subject": SCI, "grid": {"k_a": [30], "k_s": [1.0], "k_w": [-0.99]}}, ["grid"], "not monotonic"),
     ({"subject": SCI, "grid": {"k_a": [95]}}, ["grid", "k_a"], "[0, 90]"),
     ({"subject": SCI, "grid": {"t_c": [0]}}, ["grid", "t_c"], "0 < t_c"),
+    ({"subject": SCI, "grid": {"k_a": [30], "left": {"k_a": [95]}}}, ["grid", "left", "k_a"], "[0, 90]"),
+    ({"subject": SCI, "grid": {"k_a": [30], "left": {"k_a": [30], "k_s": [3.0]}}}, ["grid"], "left leg"),
     ({"subject": SCI, "grid": {}}, ["grid"], "grid is empty"),
     ({"subject": SCI, "grid": {"k_a": []}}, ["grid", "k_a"], "list is empty"),
     ({"subject": SCI, "grid": {"k_a": list(range(0, 70, 10)), "t_c": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]}},
@@ -130,6 +132,12 @@ def test_submit_list_and_cancel_a_queued_job(api_only):
     assert api_only.get("/v1/sweeps", params={"status": "nonsense"}).status_code == 422
     cancelled = api_only.post(f"{created['url']}/cancel")
     assert cancelled.status_code == 202 and cancelled.json()["status"] == "cancelled"
+
+
+def test_validate_reports_per_leg_settings(api_only):
+    r = api_only.post("/v1/sweeps/validate", json={"subject": SCI, "grid": {"k_a": [30, 40], "left": {"k_a": [20]}}})
+    assert r.status_code == 200, r.text
+    assert r.json()["settings"] == 2
 
 
 def test_validate_reports_settings(api_only):

@@ -1,6 +1,7 @@
 """Predictions on the coarse mesh for the default SCI subject (fast tier).
 
-Each prediction is solved once per session; the assertions are physical: dynamics re-checked
+Each prediction is solved once per session (through the shared results cache, so the service
+tests reuse the same coarse solves); the assertions are physical: dynamics re-checked
 with Pinocchio, the knee following theta(t) in swing and locked in stance, motor and hip bounds,
 periodicity, and clinical measures in physiological ranges.
 """
@@ -12,7 +13,9 @@ import json
 import numpy as np
 import pytest
 
-from kafo_tuner import Device, KneeTrajectory, Prediction, predict
+from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, predict
+from kafo_tuner.knee import knee_for_side, knee_setting_from_dict
+from kafo_tuner.results_store import ResultStore, cached_predict
 from kafo_tuner.opensim_files import read_storage
 from kafo_tuner.prediction import ROTATIONAL
 
@@ -20,16 +23,24 @@ KNEES = ("knee_angle_r", "knee_angle_l")
 
 
 @pytest.fixture(scope="module")
-def locked(sci_subject):
-    return predict(sci_subject, mesh="coarse")
+def locked(sci_subject, kafo_cache):
+    return cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))
 
 
 @pytest.fixture(scope="module")
-def flexed(sci_subject, locked):
-    return predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh="coarse", warm_start=locked)
+def flexed(sci_subject, locked, kafo_cache):
+    return cached_predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh="coarse", warm_start=locked,
+                          store=ResultStore(kafo_cache))
 
 
-@pytest.fixture(params=["locked", "flexed"])
+@pytest.fixture(scope="module")
+def per_leg(sci_subject, flexed):
+    """Right knee k_a = 40 deg, left knee locked: one trajectory per leg."""
+    return predict(sci_subject, knee=PerLegKnee(right=KneeTrajectory(k_a=40), left=None), mesh="coarse",
+                   warm_start=flexed)
+
+
+@pytest.fixture(params=["locked", "flexed", "per_leg"])
 def pred(request):
     return request.getfixturevalue(request.param)
 
@@ -42,9 +53,10 @@ def test_converges_and_passes_independent_check(pred):
 
 
 def test_knee_follows_trajectory_in_swing_and_is_locked_in_stance(pred):
-    knee = KneeTrajectory(**pred.knee) if pred.knee else None
+    setting = knee_setting_from_dict(pred.knee)
     T = pred.time[-1] - pred.time[0]
     for side in ("r", "l"):
+        knee = knee_for_side(setting, side)
         col = pred.coordinates.index(f"knee_angle_{side}")
         on = pred.stance[f"foot_{side}"]
         np.testing.assert_allclose(pred.q[on, col], 0.0, atol=1e-12)
@@ -106,6 +118,16 @@ def test_opensim_files_and_json_round_trip(pred, tmp_path):
     back = Prediction.from_dict(json.loads(json.dumps(pred.to_dict())))
     np.testing.assert_allclose(back.q, pred.q, atol=1e-8)
     assert back.measures == pred.measures and back.usable == pred.usable
+
+
+def test_per_leg_trajectory_moves_only_that_knee(per_leg, flexed):
+    """Right knee to 40 deg, left locked: the left knee angle is 0 at every node, the right peaks at 40 deg."""
+    cols = {s: per_leg.coordinates.index(f"knee_angle_{s}") for s in "rl"}
+    assert np.max(np.abs(per_leg.q[:, cols["l"]])) == 0.0
+    assert np.degrees(per_leg.q[:, cols["r"]].max()) == pytest.approx(40.0, rel=0.05)
+    assert per_leg.knee == {"right": KneeTrajectory(k_a=40).model_dump(), "left": None}
+    right_swing = np.sum(np.diff(per_leg.time)[~per_leg.stance["foot_r"][:-1]])
+    assert right_swing >= KneeTrajectory(k_a=40).t_c - 1e-9
 
 
 def test_flexed_knee_changes_the_gait(locked, flexed):

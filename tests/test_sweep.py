@@ -43,6 +43,26 @@ def test_grid_expands_to_product_with_defaults_and_labels():
     assert all(p.knee is not None and p.error is None for p in plans)
 
 
+def test_per_leg_grid_combines_every_right_setting_with_every_left_setting():
+    from kafo_tuner import PerLegKnee
+
+    grid = SweepGrid.model_validate({"k_a": [30, 40], "left": {"k_a": [20, 30]}})
+    plans = expand_grid(grid)
+    assert grid.size == 4 and grid.swept == ["k_a", "left_k_a"]
+    assert [(p.parameters["k_a"], p.parameters["left_k_a"]) for p in plans] == [(30, 20), (30, 30), (40, 20), (40, 30)]
+    assert plans[1].label == "right k_a=30 deg / left k_a=30 deg"
+    assert all(isinstance(p.knee, PerLegKnee) for p in plans)
+    assert plans[2].knee.right.k_a == 40 and plans[2].knee.left.k_a == 20
+    # an invalid left trajectory names the leg and the rule
+    bad = expand_grid({"k_a": [30], "left": {"k_a": [30], "k_s": [3.0]}})[0]
+    assert bad.knee is None and bad.error.startswith("left leg:") and "not monotonic" in bad.error
+    # the left leg's settings count towards the size limit
+    with pytest.raises(ValidationError, match=f"at most {MAX_SETTINGS}"):
+        SweepGrid.model_validate({"k_a": list(range(0, 70, 10)), "left": {"k_a": list(range(0, 80, 10))}})
+    with pytest.raises(ValidationError, match="left grid is empty"):
+        SweepGrid.model_validate({"k_a": [30], "left": {}})
+
+
 @pytest.mark.parametrize("grid, words", [
     ({}, "grid is empty"),
     ({"k_a": []}, "list is empty"),

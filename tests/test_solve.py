@@ -1,0 +1,72 @@
+"""``solve_ocp`` on a small real NLP (Rosenbrock with a constraint): stopping, warm start, status.
+
+The crutch OCP takes ~45 s to build; the solver plumbing (iteration reporter, stop request,
+multiplier warm start) is the same for any problem with the ``CrutchOCP`` interface.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kafo_tuner import StopSolve
+from kafo_tuner.solve import solve_ocp
+
+
+class Rosenbrock:
+    """min (1-x)^2 + 100 (y-x^2)^2  s.t.  x^2 + y^2 <= r^2: the optimum is on the circle for r < sqrt(2)."""
+
+    def __init__(self, radius: float = 1.0) -> None:
+        self.x = ca.MX.sym("x", 2)
+        self.p = ca.MX.sym("p", 0)
+        self.f = (1 - self.x[0]) ** 2 + 100 * (self.x[1] - self.x[0] ** 2) ** 2
+        self.g = ca.sumsqr(self.x)
+        self.lbx, self.ubx = np.full(2, -5.0), np.full(2, 5.0)
+        self.lbg, self.ubg = np.array([0.0]), np.array([radius ** 2])
+        self.radius = radius
+
+    def structure_key(self) -> str:
+        return f"rosenbrock-{self.radius}"
+
+    def p_value(self) -> np.ndarray:
+        return np.zeros(0)
+
+
+def test_converges_to_the_constrained_optimum():
+    out = solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]))
+    assert out.converged and out.status == "Solve_Succeeded"
+    assert np.hypot(*out.x) == pytest.approx(1.0, abs=1e-4)       # active constraint (IPOPT tol 1e-4)
+    assert out.x[0] == pytest.approx(0.7864, abs=1e-3)             # known optimum (0.7864, 0.6177)
+    assert out.lam_g[0] > 0 and out.lam_x.shape == (2,)
+
+
+def test_stop_request_ends_the_solve_at_that_iteration():
+    seen = []
+
+    def progress(it, info):
+        seen.append(it)
+        if it == 3:
+            raise StopSolve("cancelled")
+
+    with pytest.raises(StopSolve, match="cancelled"):
+        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=progress)
+    assert seen == [1, 2, 3]
+
+
+def test_a_failing_progress_display_does_not_stop_the_solve():
+    def progress(it, info):
+        raise RuntimeError("terminal went away")
+
+    out = solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=progress)
+    assert out.converged and out.iterations > 3
+
+
+def test_warm_start_with_multipliers_takes_fewer_iterations_on_a_neighbouring_problem():
+    first = solve_ocp(Rosenbrock(1.0), np.array([-1.2, 1.0]))
+    near = Rosenbrock(1.02)
+    cold = solve_ocp(near, first.x)
+    warm = solve_ocp(near, first.x, lam_g0=first.lam_g, lam_x0=first.lam_x)
+    assert cold.converged and warm.converged
+    np.testing.assert_allclose(warm.x, cold.x, atol=1e-5)
+    assert warm.iterations < cold.iterations
