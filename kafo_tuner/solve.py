@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -103,6 +106,24 @@ class _IterationReporter(ca.Callback):
         return [0]
 
 
+def single_threaded_blas() -> bool:
+    """Run CasADi's bundled OpenBLAS (used by MUMPS) on one thread unless OPENBLAS_NUM_THREADS says otherwise.
+
+    Measured on this 2-core machine (coarse locked-knee prediction): with OpenBLAS' default threads
+    IPOPT took 837 iterations and 245 s (3 min of it spinning in the kernel), on one thread 210
+    iterations and 63 s; one thread also makes the iteration path reproducible run to run.
+    Returns True when the thread count was set.
+    """
+    if os.environ.get("OPENBLAS_NUM_THREADS"):
+        return False
+    lib = Path(ca.__file__).parent / "libcasadi-tp-openblas.so.0"
+    try:
+        ctypes.CDLL(str(lib)).openblas_set_num_threads(1)
+    except (OSError, AttributeError):  # another CasADi build (system BLAS): leave it as it is
+        return False
+    return True
+
+
 _SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter"]] = {}
 _MAX_CACHED = 8
 
@@ -115,6 +136,8 @@ def _solver(ocp: CrutchOCP, opts: dict) -> tuple[ca.Function, "_IterationReporte
     reporter forwards to whichever progress function the current solve was given.
     """
     key = ocp.structure_key() + repr(sorted((k, repr(v)) for k, v in opts.items()))
+    if not _SOLVERS:
+        single_threaded_blas()
     if key not in _SOLVERS:
         if len(_SOLVERS) >= _MAX_CACHED:
             _SOLVERS.pop(next(iter(_SOLVERS)))

@@ -70,3 +70,18 @@ def test_warm_start_with_multipliers_takes_fewer_iterations_on_a_neighbouring_pr
     assert cold.converged and warm.converged
     np.testing.assert_allclose(warm.x, cold.x, atol=1e-5)
     assert warm.iterations < cold.iterations
+
+
+def test_mumps_blas_runs_on_one_thread(monkeypatch):
+    """Multi-threaded OpenBLAS made IPOPT's path irreproducible and 3-4x slower here (solve.single_threaded_blas)."""
+    import ctypes
+    from pathlib import Path
+
+    from kafo_tuner.solve import single_threaded_blas
+
+    lib = Path(ca.__file__).parent / "libcasadi-tp-openblas.so.0"
+    if not lib.exists():
+        pytest.skip("CasADi without its bundled OpenBLAS")
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    assert single_threaded_blas()
+    assert ctypes.CDLL(str(lib)).openblas_get_num_threads() == 1
