@@ -169,6 +169,15 @@ class PlannedSetting:
     error: str | None
 
 
+def _cm(value_m: float, threshold_m: float) -> str:
+    """Centimetres with one decimal, more when rounding would reach the threshold (1.96 cm is '1.96', not '2.0')."""
+    for digits in (1, 2, 3):
+        text = f"{100 * value_m:.{digits}f}"
+        if float(text) < 100 * threshold_m:
+            return text
+    return f"{100 * value_m:.4f}"
+
+
 def _fmt(p: str, v: float) -> str:
     base = p.removeprefix("left_")
     return f"{base}={v:g}{' ' + _UNITS[base] if _UNITS[base] else ''}"
@@ -522,7 +531,7 @@ def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
             c = getattr(m.foot_clearance_m, side)
             if c < th.clearance_min_m:
                 out.append(SweepWarning(code="low_clearance", message=(
-                    f"{side} foot clearance {100 * c:.1f} cm is below {100 * th.clearance_min_m:.1f} cm: "
+                    f"{side} foot clearance {_cm(c, th.clearance_min_m)} cm is below {100 * th.clearance_min_m:.1f} cm: "
                     f"risk of catching the toe")))
     return out
 

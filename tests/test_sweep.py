@@ -43,6 +43,13 @@ def test_grid_expands_to_product_with_defaults_and_labels():
     assert all(p.knee is not None and p.error is None for p in plans)
 
 
+def test_clearance_below_the_threshold_never_prints_as_the_threshold():
+    from kafo_tuner.sweep import _cm
+
+    assert _cm(0.015, 0.02) == "1.5" and _cm(0.0196, 0.02) == "1.96"
+    assert float(_cm(0.019996, 0.02)) < 2.0
+
+
 def test_per_leg_grid_combines_every_right_setting_with_every_left_setting():
     from kafo_tuner import PerLegKnee
 
