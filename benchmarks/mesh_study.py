@@ -1,9 +1,11 @@
 """Mesh study: do the clinical measures change when the collocation interval is halved?
 
 Solves the locked-knee and k_a = 30 deg predictions on the default mesh and on the fine mesh
-(every interval halved) and prints each measure and its relative change. The fine-mesh solves
-start from the default-mesh solution interpolated onto the fine mesh (continuation), so both
-meshes describe the same local optimum; results go through the results cache (KAFO_CACHE_DIR).
+(every interval halved) and prints each measure and its relative change. Each fine-mesh solve
+starts from the same setting's default-mesh solution interpolated onto the fine mesh
+(continuation), so that both meshes are compared in the same local optimum (the objective is
+flat: starting elsewhere can end in another optimum with other clearance and hip ROM). Results
+go through the results cache (KAFO_CACHE_DIR).
 Run: python benchmarks/mesh_study.py
 """
 
@@ -21,13 +23,13 @@ def _flat(m) -> dict[str, float]:
 
 def main() -> None:
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    base_default = base_fine = None
+    base_default = None
     worst = 0.0
     for label, knee in (("locked knee", None), ("k_a = 30 deg", KneeTrajectory(k_a=30))):
         default = cached_predict(subject, knee=knee, mesh="default", warm_start=base_default)
-        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=base_fine or default)
+        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=default)
         if knee is None:
-            base_default, base_fine = default, fine
+            base_default = default
         print(f"\n{label}: default mesh ({default.q.shape[0] - 1} intervals) usable={default.usable} "
               f"({default.iterations} it); fine mesh ({fine.q.shape[0] - 1} intervals) usable={fine.usable} "
               f"({fine.iterations} it, {fine.solve_time_s:.0f} s)")
