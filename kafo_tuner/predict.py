@@ -94,9 +94,9 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
 def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP,
                       mesh_name: str) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The previous solution's IPOPT multipliers when it was solved on the same problem layout."""
-    mult = (warm_start.extra.get("multipliers") if warm_start is not None else None) or {}
-    if not warm_start or warm_start.mesh != mesh_name or not warm_start.converged or not mult:
+    if warm_start is None or warm_start.mesh != mesh_name or not warm_start.converged:
         return None, None
+    mult = warm_start.extra.get("multipliers") or {}
     lam_g, lam_x = np.asarray(mult.get("lam_g", []), float), np.asarray(mult.get("lam_x", []), float)
     if lam_g.shape != (ocp.g.shape[0],) or lam_x.shape != (ocp.x.shape[0],):
         return None, None
