@@ -51,7 +51,7 @@ def gait_targets(model: CrutchModel, pattern: CrutchPattern, cadence_steps_per_m
 
 def contact_paths(model: CrutchModel, mesh: Mesh, targets: GaitTargets, times: np.ndarray) -> dict[str, np.ndarray]:
     """World target (N+1, 3) of each foot midpoint (on the sole) and crutch-tip contact point."""
-    S, v, T = targets.stride_m, targets.speed_m_s, targets.cycle_s
+    S, v = targets.stride_m, targets.speed_m_s
     q0 = np.zeros(model.nq)
     out = {}
     for c in CONTACTS:
