@@ -14,7 +14,8 @@ import pinocchio as pin
 
 from .contact import crutch_tip_force, foot_unit_force
 from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
-from .measures import compute_measures
+from .interpolation import hermite, repeat_per_interval, subdivide
+from .measures import ClinicalMeasures, compute_measures
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, default_bounds)
@@ -79,16 +80,44 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     locked = ocp if is_locked_setting(knee) else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
-    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, mesh, ref.cycle_s, knee)
+    start, from_other_mesh = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, mesh, ref.cycle_s, knee)
     x0 = ocp.pack(start)
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
         f"knee {describe_setting(knee)}")
     lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh)
+    options = dict(ipopt_options or {})
     if lam_g0 is not None:
         log("predict: warm start with the neighbouring solution's multipliers")
-    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
+    elif from_other_mesh:
+        log("predict: continuation from a solution on another mesh")
+        options = {**CONTINUATION_OPTIONS, **options}
+    out = solve_ocp(ocp, x0, progress=progress, options=options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
     return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
+
+
+MEASURE_SAMPLES_PER_INTERVAL = 8
+
+# A solution interpolated from another mesh is nearly optimal, but its multipliers do not fit the new
+# layout: keep the point (small bound push), start the barrier small and derive the bound multipliers
+# from it (z = mu / slack), so IPOPT refines this optimum instead of re-centring and wandering off to another.
+CONTINUATION_OPTIONS = {"ipopt.mu_init": 1e-4, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6,
+                        "ipopt.slack_bound_push": 1e-6, "ipopt.slack_bound_frac": 1e-6,
+                        "ipopt.bound_mult_init_method": "mu-based"}
+
+
+def measures_between_nodes(model: CrutchModel, time: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                           stance: Mapping[str, np.ndarray],
+                           per_interval: int = MEASURE_SAMPLES_PER_INTERVAL) -> ClinicalMeasures:
+    """Clinical measures of the whole collocated curve, not only its nodes.
+
+    Between nodes q is the Hermite cubic through q and q-dot; sampling it ``per_interval`` times per
+    interval keeps a toe minimum or a hip peak that falls between nodes, and ends each swing within
+    an eighth of an interval of its touchdown (not one interval early), so measures do not move with the mesh.
+    """
+    t = subdivide(time, per_interval)
+    return compute_measures(model, t, hermite(time, q, qd, t),
+                            {c: repeat_per_interval(f, per_interval) for c, f in stance.items()})
 
 
 def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP,
@@ -114,9 +143,12 @@ def _guess_of(pred: Prediction) -> Guess:
 
 
 def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh, mesh_name: str,
-                   cycle_s: float, knee: KneeSetting) -> Guess:
-    """The reference on this mesh, or a previous prediction's nodes (interpolated if it was on another mesh)."""
-    source_mesh = None
+                   cycle_s: float, knee: KneeSetting) -> tuple[Guess, bool]:
+    """The reference on this mesh, or a previous prediction's nodes (interpolated if it was on another mesh).
+
+    Also says whether the guess is a solution interpolated from another mesh.
+    """
+    source_mesh, other_mesh = None, False
     if warm_start is not None and warm_start.mesh in MESH_SIZES and warm_start.mesh != mesh_name:
         source_mesh = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
     if warm_start is not None and warm_start.mesh == mesh_name and warm_start.q.shape[0] == ref_on_mesh.q.shape[0]:
@@ -124,6 +156,7 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
     elif source_mesh is not None and len(source_mesh.segments) == len(problem_mesh.segments) \
             and source_mesh.n_intervals + 1 == warm_start.q.shape[0]:
         g = resample(_guess_of(warm_start), source_mesh, problem_mesh)  # continuation from another mesh
+        other_mesh = True
     else:
         g = Guess(**{k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for k, v in vars(ref_on_mesh).items()})
     # durations: keep the guess, but the knee-cycle segments take t_c exactly
@@ -132,7 +165,7 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
         lo, hi = seg.duration_bounds
         d[i] = min(max(d[i], lo), hi)
     g.durations = d
-    return g
+    return g, other_mesh
 
 
 def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subject, device: Device,
@@ -158,7 +191,7 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
     crutch_peak = float(max(np.max(grf[c][:, 1]) for c in ("crutch_r", "crutch_l")) / model.body_weight_n)
     measures = None
     try:
-        measures = compute_measures(model, time, sol.q, stance)
+        measures = measures_between_nodes(model, time, sol.q, sol.qd, stance)
     except ValueError as err:  # a degenerate cycle: keep the result, say why no measures
         check["measures_error"] = str(err)
     infeasible = None

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from .data import models_dir
+from .interpolation import hermite
 from .model import CrutchModel
 from .ocp import FORMULATION_VERSION, HIPS, MESH_SIZES, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh, default_bounds
 from .patterns import CrutchPattern
@@ -148,23 +149,33 @@ def get_reference(model: CrutchModel, pattern: CrutchPattern, log: Callable[[str
 
 
 def resample(guess: Guess, source: Mesh, target: Mesh) -> Guess:
-    """Interpolate a trajectory segment by segment onto another mesh of the same pattern."""
+    """Interpolate a trajectory segment by segment onto another mesh of the same pattern.
+
+    States follow the collocation's own curves: q by its Hermite cubic through q and q-dot, q-dot
+    through q-dot and q-ddot, q-ddot through q-ddot and jerk, tau through tau and its rate; the
+    controls (jerk, tau rate, ground reactions) are interpolated linearly. Segment durations are kept.
+    """
     if len(source.segments) != len(target.segments):
         raise ValueError("meshes of different patterns cannot be resampled onto each other")
+    durations = np.asarray(guess.durations, float)
 
-    def along(m: np.ndarray) -> np.ndarray:
+    def along(m: np.ndarray, rate: np.ndarray | None = None) -> np.ndarray:
         rows, k0 = [], 0
-        for i, (a, b) in enumerate(zip(source.segments, target.segments)):
+        for a, b, d in zip(source.segments, target.segments, durations):
             src = np.linspace(0, 1, a.n + 1)
             dst = np.linspace(0, 1, b.n + 1)[:-1]
             block = m[k0:k0 + a.n + 1]
-            rows.append(np.column_stack([np.interp(dst, src, block[:, j]) for j in range(m.shape[1])]))
+            if rate is None:
+                rows.append(np.column_stack([np.interp(dst, src, block[:, j]) for j in range(m.shape[1])]))
+            else:  # rate per unit of segment fraction = physical rate x segment duration
+                rows.append(hermite(src, block, d * rate[k0:k0 + a.n + 1], dst))
             k0 += a.n
         rows.append(m[-1:])
         return np.vstack(rows)
 
-    return Guess(along(guess.q), along(guess.qd), along(guess.qdd), along(guess.tau), along(guess.grf),
-                 along(guess.jerk), along(guess.taud), guess.durations.copy(), guess.stride_m)
+    return Guess(along(guess.q, guess.qd), along(guess.qd, guess.qdd), along(guess.qdd, guess.jerk),
+                 along(guess.tau, guess.taud), along(guess.grf), along(guess.jerk), along(guess.taud),
+                 guess.durations.copy(), guess.stride_m)
 
 
 def reference_summary(ref: ReferenceCycle) -> dict:

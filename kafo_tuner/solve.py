@@ -125,25 +125,36 @@ def single_threaded_blas() -> bool:
 
 
 _SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter"]] = {}
+_DERIVATIVES: dict[str, dict[str, ca.Function]] = {}
 _MAX_CACHED = 8
+# CasADi's names for the derivative functions an IPOPT solver generates, by the nlpsol option taking them
+_DERIVATIVE_FUNCTIONS = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f": "nlp_grad_f"}
 
 
 def _solver(ocp: CrutchOCP, opts: dict) -> tuple[ca.Function, "_IterationReporter"]:
-    """IPOPT solver for this problem structure, built once per process (construction takes ~1 min).
+    """IPOPT solver for this problem structure and these options, built once per process.
 
     Knee settings, bounds, tracking targets and cost weights are parameters or bounds, so every
-    prediction on the same model, mesh and cost terms reuses the same solver. Its iteration
-    reporter forwards to whichever progress function the current solve was given.
+    prediction on the same model, mesh and cost terms reuses the same solver. Generating the exact
+    Hessian, constraint Jacobian and gradient is most of the build (default mesh: ~30 s), so a second
+    solver of the same structure (other IPOPT options, e.g. a warm start) reuses the first one's
+    derivative functions and builds in about a second. Its iteration reporter forwards to whichever
+    progress function the current solve was given.
     """
-    key = ocp.structure_key() + repr(sorted((k, repr(v)) for k, v in opts.items()))
+    structure = ocp.structure_key()
+    key = structure + repr(sorted((k, repr(v)) for k, v in opts.items()))
     if not _SOLVERS:
         single_threaded_blas()
     if key not in _SOLVERS:
         if len(_SOLVERS) >= _MAX_CACHED:
             _SOLVERS.pop(next(iter(_SOLVERS)))
         reporter = _IterationReporter(ocp.x.shape[0], ocp.g.shape[0])
-        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1)
+        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1, **_DERIVATIVES.get(structure, {}))
         solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": ocp.x, "p": ocp.p, "f": ocp.f, "g": ocp.g}, full)
+        if structure not in _DERIVATIVES:
+            if len(_DERIVATIVES) >= _MAX_CACHED:
+                _DERIVATIVES.pop(next(iter(_DERIVATIVES)))
+            _DERIVATIVES[structure] = {opt: solver.get_function(name) for opt, name in _DERIVATIVE_FUNCTIONS.items()}
         _SOLVERS[key] = (solver, reporter)
     return _SOLVERS[key]
 

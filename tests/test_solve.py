@@ -85,3 +85,19 @@ def test_mumps_blas_runs_on_one_thread(monkeypatch):
     monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     assert single_threaded_blas()
     assert ctypes.CDLL(str(lib)).openblas_get_num_threads() == 1
+
+
+def test_a_second_solver_of_the_same_problem_reuses_the_generated_derivatives():
+    """A warm-start solver (other IPOPT options) takes the first solver's Hessian, Jacobian and gradient."""
+    from kafo_tuner.solve import _SOLVERS
+
+    problem = Rosenbrock(0.9)
+    cold = solve_ocp(problem, np.array([-1.2, 1.0]))
+    warm = solve_ocp(problem, cold.x, lam_g0=cold.lam_g, lam_x0=cold.lam_x)
+    solvers = [s for key, (s, _) in _SOLVERS.items() if key.startswith(problem.structure_key())]
+    assert len(solvers) == 2
+    hessians = {s.get_function("nlp_hess_l").__hash__() for s in solvers}
+    assert len(hessians) == 1  # one generated Hessian serves both solvers
+    assert cold.converged and warm.converged
+    np.testing.assert_allclose(warm.x, cold.x, atol=1e-6)
+    assert np.hypot(*warm.x) == pytest.approx(0.9, abs=1e-4)
