@@ -1,45 +1,57 @@
 """Mesh study: do the clinical measures change when the collocation interval is halved?
 
-Solves the locked-knee and k_a = 30 deg predictions on the default mesh and on the fine mesh
-(every interval halved) and prints each measure and its relative change. Each fine-mesh solve
-starts from the same setting's default-mesh solution interpolated onto the fine mesh
-(continuation), so that both meshes are compared in the same local optimum (the objective is
-flat: starting elsewhere can end in another optimum with other clearance and hip ROM). Results
-go through the results cache (KAFO_CACHE_DIR).
+For the locked knee and k_a = 30 deg (default SCI subject) it solves:
+
+1. the default mesh as a user would (locked knee from the reference, k_a = 30 deg warm-started
+   from the locked knee);
+2. the fine mesh (every interval halved), continuing from 1 interpolated onto it;
+3. the default mesh again, continuing from 2 (its nodes are every other fine node).
+
+2 against 3 is the discretisation error in one local optimum: the change when the interval is
+halved. 1 against 3 is how far apart two local optima of the same mesh lie (the objective is flat
+and has several optima; which one IPOPT reaches depends on where it starts). Results go through
+the results cache (KAFO_CACHE_DIR), except 3, which is the same request as 1.
 Run: python benchmarks/mesh_study.py
 """
 
 from __future__ import annotations
 
-from kafo_tuner import KneeTrajectory, Subject
+from kafo_tuner import KneeTrajectory, Subject, predict
 from kafo_tuner.results_store import cached_predict
 
 
 def _flat(m) -> dict[str, float]:
-    return {"clearance R (m)": m.foot_clearance_m.right, "clearance L (m)": m.foot_clearance_m.left,
+    return {"clearance R (cm)": 100 * m.foot_clearance_m.right, "clearance L (cm)": 100 * m.foot_clearance_m.left,
             "stride (m)": m.stride_length_m, "cadence (steps/min)": m.cadence_steps_per_min,
             "hip ROM R (deg)": m.hip_flexion_rom_deg.right, "hip ROM L (deg)": m.hip_flexion_rom_deg.left}
 
 
+def _change(a: float, b: float) -> float:
+    return 100 * (a - b) / abs(b) if b else float("nan")
+
+
 def main() -> None:
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    base_default = None
-    worst = 0.0
+    locked_first = None
+    worst_mesh = worst_path = 0.0
     for label, knee in (("locked knee", None), ("k_a = 30 deg", KneeTrajectory(k_a=30))):
-        default = cached_predict(subject, knee=knee, mesh="default", warm_start=base_default)
-        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=default)
+        first = cached_predict(subject, knee=knee, mesh="default", warm_start=locked_first)
+        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=first)
+        again = predict(subject, knee=knee, mesh="default", warm_start=fine)  # not cached: same request as 1
         if knee is None:
-            base_default = default
-        print(f"\n{label}: default mesh ({default.q.shape[0] - 1} intervals) usable={default.usable} "
-              f"({default.iterations} it); fine mesh ({fine.q.shape[0] - 1} intervals) usable={fine.usable} "
-              f"({fine.iterations} it, {fine.solve_time_s:.0f} s)")
-        print(f"  {'measure':<22}{'default':>10}{'fine':>10}{'change':>10}")
-        a, b = _flat(default.measures), _flat(fine.measures)
+            locked_first = first
+        print(f"\n{label}")
+        for name, p in (("1 default", first), ("2 fine, from 1", fine), ("3 default, from 2", again)):
+            print(f"  {name:<19} {p.q.shape[0] - 1:>3} intervals  usable={p.usable}  {p.iterations:>4} it  "
+                  f"{p.solve_time_s:>6.0f} s  objective {p.extra['objective']:.5f}")
+        print(f"  {'measure':<21}{'1':>9}{'2':>9}{'3':>9}{'3 vs 2':>9}{'1 vs 3':>9}")
+        a, b, c = _flat(first.measures), _flat(fine.measures), _flat(again.measures)
         for k in a:
-            rel = 100 * (a[k] - b[k]) / abs(b[k]) if b[k] else float("nan")
-            worst = max(worst, abs(rel))
-            print(f"  {k:<22}{a[k]:>10.4f}{b[k]:>10.4f}{rel:>9.2f} %")
-    print(f"\nlargest change of a measure between the default and the fine mesh: {worst:.2f} %")
+            mesh_change, path_change = _change(c[k], b[k]), _change(a[k], c[k])
+            worst_mesh, worst_path = max(worst_mesh, abs(mesh_change)), max(worst_path, abs(path_change))
+            print(f"  {k:<21}{a[k]:>9.3f}{b[k]:>9.3f}{c[k]:>9.3f}{mesh_change:>8.2f}%{path_change:>8.2f}%")
+    print(f"\nlargest change of a measure when the interval is halved (same optimum, 3 vs 2): {worst_mesh:.2f} %")
+    print(f"largest difference between two optima of the default mesh (1 vs 3): {worst_path:.2f} %")
 
 
 if __name__ == "__main__":

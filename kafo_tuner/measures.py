@@ -16,6 +16,9 @@ gait event as sample 0 (advanced by one stride). ``q`` is (N, 31) in ``model.coo
 (radians and metres). ``stance`` maps a contact name ("foot_r", "foot_l", "crutch_r",
 "crutch_l") to a boolean (N,) array, True in stance; a swing may run over the end of the cycle
 into its beginning.
+
+Predictions are measured with ``measures_between_nodes``: the same measures on the collocated curve
+between the nodes (cubic Hermite through q and q-dot), sampled several times per interval.
 """
 
 from __future__ import annotations
@@ -25,8 +28,11 @@ from typing import Any, Mapping
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from .interpolation import hermite, repeat_per_interval, subdivide
+
 CONTACTS = ("foot_r", "foot_l", "crutch_r", "crutch_l")
 SWING_EDGE_FRACTION = 0.2  # left out at each end of a swing for foot clearance
+SAMPLES_PER_INTERVAL = 8  # measures_between_nodes: samples of the collocated curve per interval
 _SIDES = (("right", "r"), ("left", "l"))
 
 
@@ -231,3 +237,19 @@ def compute_measures(model: Any, time: Any, q: Any, stance: Mapping[str, Any]) -
         cadence_steps_per_min=cadence_steps_per_min(t),
         hip_flexion_rom_deg=Bilateral(**hip_flexion_rom_deg(model, q)),
     )
+
+
+def measures_between_nodes(model: Any, time: Any, q: Any, qd: Any, stance: Mapping[str, Any],
+                           per_interval: int = SAMPLES_PER_INTERVAL) -> ClinicalMeasures:
+    """Clinical measures of a collocated cycle's whole curve, not only of its nodes.
+
+    ``stance`` holds for the interval that starts at each node. Between nodes q is the Hermite cubic
+    through q and ``qd``; sampling it ``per_interval`` times per interval keeps a toe minimum or a hip
+    peak that falls between nodes, and ends each swing within an eighth of an interval of its
+    touchdown (not one interval early), so measures do not move with the mesh.
+    """
+    t = _check_time(time)
+    t_fine = subdivide(t, per_interval)
+    q_fine = hermite(t, _check_q(model, q, t.size), _check_q(model, qd, t.size), t_fine)
+    return compute_measures(model, t_fine, q_fine,
+                            {c: repeat_per_interval(np.asarray(f), per_interval) for c, f in stance.items()})

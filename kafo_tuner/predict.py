@@ -14,15 +14,14 @@ import pinocchio as pin
 
 from .contact import crutch_tip_force, foot_unit_force
 from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
-from .interpolation import hermite, repeat_per_interval, subdivide
-from .measures import ClinicalMeasures, compute_measures
+from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, default_bounds)
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
-from .solve import ProgressFn, solve_ocp
+from .solve import CONTINUATION_OPTIONS, ProgressFn, solve_ocp
 from .subject import Device, Subject
 from .template import gait_targets
 
@@ -94,30 +93,6 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     out = solve_ocp(ocp, x0, progress=progress, options=options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
     return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
-
-
-MEASURE_SAMPLES_PER_INTERVAL = 8
-
-# A solution interpolated from another mesh is nearly optimal, but its multipliers do not fit the new
-# layout: keep the point (small bound push), start the barrier small and derive the bound multipliers
-# from it (z = mu / slack), so IPOPT refines this optimum instead of re-centring and wandering off to another.
-CONTINUATION_OPTIONS = {"ipopt.mu_init": 1e-4, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6,
-                        "ipopt.slack_bound_push": 1e-6, "ipopt.slack_bound_frac": 1e-6,
-                        "ipopt.bound_mult_init_method": "mu-based"}
-
-
-def measures_between_nodes(model: CrutchModel, time: np.ndarray, q: np.ndarray, qd: np.ndarray,
-                           stance: Mapping[str, np.ndarray],
-                           per_interval: int = MEASURE_SAMPLES_PER_INTERVAL) -> ClinicalMeasures:
-    """Clinical measures of the whole collocated curve, not only its nodes.
-
-    Between nodes q is the Hermite cubic through q and q-dot; sampling it ``per_interval`` times per
-    interval keeps a toe minimum or a hip peak that falls between nodes, and ends each swing within
-    an eighth of an interval of its touchdown (not one interval early), so measures do not move with the mesh.
-    """
-    t = subdivide(time, per_interval)
-    return compute_measures(model, t, hermite(time, q, qd, t),
-                            {c: repeat_per_interval(f, per_interval) for c, f in stance.items()})
 
 
 def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP,

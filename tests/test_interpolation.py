@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from kafo_tuner.interpolation import hermite, repeat_per_interval, subdivide
-from kafo_tuner.measures import compute_measures
+from kafo_tuner.measures import compute_measures, measures_between_nodes
 from kafo_tuner.ocp import Guess, build_mesh
 from kafo_tuner.patterns import load_pattern
-from kafo_tuner.predict import measures_between_nodes
 from kafo_tuner.reference import resample
 
 
