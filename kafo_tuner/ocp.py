@@ -14,7 +14,7 @@ This module builds the problem (``CrutchOCP``); ``solve.py`` runs IPOPT on it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -79,6 +79,17 @@ class Mesh:
 
 
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4)}  # intervals per swing, per multiple support
+_HALVED = {"fine": "default"}  # this mesh is that mesh with every interval cut in two
+
+
+def _swing_split(n: int, knee_cycle_s: float, rest_max_s: float) -> tuple[int, int]:
+    """Intervals of a leg swing's knee cycle and of its rest, in proportion to their longest durations.
+
+    The rest of the swing after the knee cycle may stretch to ``rest_max_s``; a single interval
+    there (0.4 s on the default mesh) lets the optimiser move the leg unchecked between two nodes.
+    """
+    n_rest = min(n - 1, max(1, round(n * rest_max_s / (knee_cycle_s + rest_max_s))))
+    return n - n_rest, n_rest
 
 
 def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting,
@@ -86,10 +97,14 @@ def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting,
     """Segments for one cycle: intervals per swing and per multiple support from ``MESH_SIZES``.
 
     A leg swing is split into the knee cycle (fixed duration t_c when the knee moves) and the rest
-    of the swing (free), so theta(t) falls on fixed nodes.
+    of the swing (free), so theta(t) falls on fixed nodes. The fine mesh is the default one with
+    every interval halved.
     """
     if mesh not in MESH_SIZES:
         raise ValueError(f"unknown mesh {mesh!r}; choose one of {sorted(MESH_SIZES)}")
+    if mesh in _HALVED:
+        coarser = build_mesh(pattern, cycle_s, knee, _HALVED[mesh], duration_tolerance)
+        return Mesh(tuple(replace(seg, n=2 * seg.n) for seg in coarser.segments))
     n_swing, n_support = MESH_SIZES[mesh]
     segments = []
     lo, hi = 1.0 - duration_tolerance, 1.0 + duration_tolerance
@@ -100,17 +115,18 @@ def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting,
         if ph.knee is None:
             segments.append(MeshSegment(i, ph.name, n, stance, None, d_ref, (lo * d_ref, hi * d_ref)))
             continue
-        n_knee = max(n - max(1, n // 6), 1)
-        n_rest = n - n_knee
         leg_knee = knee_for_side(knee, ph.knee)
         if leg_knee is not None:
             t_c = leg_knee.t_c
-            rest_guess = max(d_ref - t_c, 0.05)
             rest_hi = max(hi * d_ref - t_c, 0.15)
+            rest_guess = max(d_ref - t_c, 0.05)
+            n_knee, n_rest = _swing_split(n, t_c, rest_hi)
             segments.append(MeshSegment(i, ph.name + " (knee cycle)", n_knee, stance, ph.knee, t_c, (t_c, t_c)))
             segments.append(MeshSegment(i, ph.name + " (knee locked)", n_rest, stance, None, rest_guess,
                                         (0.02, rest_hi)))
-        else:
+        else:  # both parts free; the stored reference cycles are solved on this split
+            n_rest = max(1, n // 6)
+            n_knee = n - n_rest
             f = n_knee / n
             segments.append(MeshSegment(i, ph.name + " (knee cycle)", n_knee, stance, ph.knee, f * d_ref,
                                         (lo * f * d_ref, hi * f * d_ref)))

@@ -119,21 +119,23 @@ def _guess_of(pred: Prediction) -> Guess:
 
 def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh, mesh_name: str,
                    cycle_s: float, knee: KneeSetting) -> tuple[Guess, bool]:
-    """The reference on this mesh, or a previous prediction's nodes (interpolated if it was on another mesh).
+    """The reference on this mesh, or a previous prediction's nodes, interpolated segment by segment
+    when its mesh is laid out otherwise (another mesh, or a swing split differently by another t_c).
 
-    Also says whether the guess is a solution interpolated from another mesh.
+    Also says whether the guess comes from another mesh.
     """
-    source_mesh, other_mesh = None, False
-    if warm_start is not None and warm_start.mesh in MESH_SIZES and warm_start.mesh != mesh_name:
-        source_mesh = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
-    if warm_start is not None and warm_start.mesh == mesh_name and warm_start.q.shape[0] == ref_on_mesh.q.shape[0]:
-        g = _guess_of(warm_start)
-    elif source_mesh is not None and len(source_mesh.segments) == len(problem_mesh.segments) \
-            and source_mesh.n_intervals + 1 == warm_start.q.shape[0]:
-        g = resample(_guess_of(warm_start), source_mesh, problem_mesh)  # continuation from another mesh
-        other_mesh = True
-    else:
+    source = None
+    if warm_start is not None and warm_start.mesh in MESH_SIZES:
+        source = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
+        if len(source.segments) != len(problem_mesh.segments) or source.n_intervals + 1 != warm_start.q.shape[0]:
+            source = None
+    if source is None:
         g = Guess(**{k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for k, v in vars(ref_on_mesh).items()})
+    elif [s.n for s in source.segments] == [s.n for s in problem_mesh.segments]:
+        g = _guess_of(warm_start)
+    else:
+        g = resample(_guess_of(warm_start), source, problem_mesh)
+    other_mesh = source is not None and warm_start.mesh != mesh_name
     # durations: keep the guess, but the knee-cycle segments take t_c exactly
     d = np.asarray(g.durations, float).copy()
     for i, seg in enumerate(problem_mesh.segments):
