@@ -1,0 +1,35 @@
+"""The collocation mesh: phase segments, the knee-cycle split of a leg swing, the halved fine mesh."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kafo_tuner import KneeTrajectory, PerLegKnee
+from kafo_tuner.ocp import build_mesh
+from kafo_tuner.patterns import load_pattern
+
+PATTERN = load_pattern("four_point_alternating")
+CYCLE_S = 4.3  # about the default SCI subject's reference cycle
+
+
+@pytest.mark.parametrize("knee", [None, KneeTrajectory(k_a=30), KneeTrajectory(k_a=40, t_c=0.5),
+                                  PerLegKnee(right=KneeTrajectory(k_a=30), left=None)])
+def test_fine_mesh_halves_every_interval_of_the_default_mesh(knee):
+    default, fine = build_mesh(PATTERN, CYCLE_S, knee, "default"), build_mesh(PATTERN, CYCLE_S, knee, "fine")
+    assert [2 * s.n for s in default.segments] == [s.n for s in fine.segments]
+    assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in fine.segments]
+    durations = [s.duration_guess for s in default.segments]
+    np.testing.assert_allclose(fine.node_times(durations)[::2], default.node_times(durations), atol=1e-12)
+
+
+@pytest.mark.parametrize("mesh", ["coarse", "default", "fine"])
+def test_swing_after_the_knee_cycle_is_not_one_long_interval(mesh):
+    """Each part of a flexed-knee swing gets intervals no longer than the swing's others by much."""
+    m = build_mesh(PATTERN, CYCLE_S, KneeTrajectory(k_a=30), mesh)
+    for cycle, rest in ((m.segments[i], m.segments[i + 1]) for i, s in enumerate(m.segments) if s.knee_side):
+        assert cycle.duration_bounds == (0.7, 0.7) and cycle.n + rest.n == m.segments[0].n
+        h_cycle = cycle.duration_bounds[1] / cycle.n
+        h_rest_longest = rest.duration_bounds[1] / rest.n
+        assert h_rest_longest <= 1.5 * h_cycle
+        assert rest.n >= 2 if mesh != "coarse" else rest.n >= 1
