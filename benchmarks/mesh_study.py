@@ -4,8 +4,9 @@ For the locked knee and k_a = 30 deg (default SCI subject) it solves:
 
 1. the default mesh as a user would (locked knee from the reference, k_a = 30 deg warm-started
    from the locked knee);
-2. the fine mesh (every interval halved), continuing from 1 interpolated onto it;
-3. the default mesh again, continuing from 2 (its nodes are every other fine node).
+2. the fine mesh (every interval halved) the same way;
+3. the default mesh again, continuing from 2: its nodes are every other node of 2, so it starts
+   next to a solution of the default mesh in the same local optimum as 2.
 
 2 against 3 is the discretisation error in one local optimum: the change when the interval is
 halved. 1 against 3 is how far apart two local optima of the same mesh lie (the objective is flat
@@ -26,22 +27,31 @@ def _flat(m) -> dict[str, float]:
             "hip ROM R (deg)": m.hip_flexion_rom_deg.right, "hip ROM L (deg)": m.hip_flexion_rom_deg.left}
 
 
+def _progress(name: str):
+    """Print every 50th IPOPT iteration, so a long fine-mesh solve shows that it moves."""
+    def show(iteration: int, info: dict) -> None:
+        if iteration % 50 == 0:
+            print(f"    {name}: iteration {iteration}, objective {info['objective']:.5f}", flush=True)
+    return show
+
+
 def _change(a: float, b: float) -> float:
     return 100 * (a - b) / abs(b) if b else float("nan")
 
 
 def main() -> None:
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    locked_first = None
+    locked_first = locked_fine = None
     worst_mesh = worst_path = 0.0
     for label, knee in (("locked knee", None), ("k_a = 30 deg", KneeTrajectory(k_a=30))):
-        first = cached_predict(subject, knee=knee, mesh="default", warm_start=locked_first)
-        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=first)
-        again = predict(subject, knee=knee, mesh="default", warm_start=fine)  # not cached: same request as 1
+        first = cached_predict(subject, knee=knee, mesh="default", warm_start=locked_first, progress=_progress("1"))
+        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=locked_fine, progress=_progress("2"))
+        again = predict(subject, knee=knee, mesh="default", warm_start=fine,  # not cached: same request as 1
+                        progress=_progress("3"))
         if knee is None:
-            locked_first = first
+            locked_first, locked_fine = first, fine
         print(f"\n{label}")
-        for name, p in (("1 default", first), ("2 fine, from 1", fine), ("3 default, from 2", again)):
+        for name, p in (("1 default", first), ("2 fine", fine), ("3 default, from 2", again)):
             print(f"  {name:<19} {p.q.shape[0] - 1:>3} intervals  usable={p.usable}  {p.iterations:>4} it  "
                   f"{p.solve_time_s:>6.0f} s  objective {p.extra['objective']:.5f}")
         print(f"  {'measure':<21}{'1':>9}{'2':>9}{'3':>9}{'3 vs 2':>9}{'1 vs 3':>9}")
