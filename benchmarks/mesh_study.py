@@ -5,13 +5,13 @@ For the locked knee and k_a = 30 deg (default SCI subject) it solves:
 1. the default mesh as a user would (locked knee from the reference, k_a = 30 deg warm-started
    from the locked knee);
 2. the fine mesh (every interval halved) the same way;
-3. the default mesh again, continuing from 2: its nodes are every other node of 2, so it starts
-   next to a solution of the default mesh in the same local optimum as 2.
+3. the default mesh again, starting from 2 (its nodes are every other node of 2).
 
-2 against 3 is the discretisation error in one local optimum: the change when the interval is
-halved. 1 against 3 is how far apart two local optima of the same mesh lie (the objective is flat
-and has several optima; which one IPOPT reaches depends on where it starts). Results go through
-the results cache (KAFO_CACHE_DIR), except 3, which is the same request as 1.
+1 against 2 is the change when the interval is halved. 3 tells whether that change is the
+discretisation or the optimiser's path: if the default mesh had an optimum next to 2's, 3 would
+stay there (3 = 2 up to the discretisation); if 3 returns to 1 instead, the optima themselves move
+with the mesh. Results go through the results cache (KAFO_CACHE_DIR), except 3, which is the same
+request as 1.
 Run: python benchmarks/mesh_study.py
 """
 
@@ -54,14 +54,14 @@ def main() -> None:
         for name, p in (("1 default", first), ("2 fine", fine), ("3 default, from 2", again)):
             print(f"  {name:<19} {p.q.shape[0] - 1:>3} intervals  usable={p.usable}  {p.iterations:>4} it  "
                   f"{p.solve_time_s:>6.0f} s  objective {p.extra['objective']:.5f}")
-        print(f"  {'measure':<21}{'1':>9}{'2':>9}{'3':>9}{'3 vs 2':>9}{'1 vs 3':>9}")
+        print(f"  {'measure':<21}{'1':>9}{'2':>9}{'3':>9}{'1 vs 2':>9}{'3 vs 2':>9}{'1 vs 3':>9}")
         a, b, c = _flat(first.measures), _flat(fine.measures), _flat(again.measures)
         for k in a:
-            mesh_change, path_change = _change(c[k], b[k]), _change(a[k], c[k])
-            worst_mesh, worst_path = max(worst_mesh, abs(mesh_change)), max(worst_path, abs(path_change))
-            print(f"  {k:<21}{a[k]:>9.3f}{b[k]:>9.3f}{c[k]:>9.3f}{mesh_change:>8.2f}%{path_change:>8.2f}%")
-    print(f"\nlargest change of a measure when the interval is halved (same optimum, 3 vs 2): {worst_mesh:.2f} %")
-    print(f"largest difference between two optima of the default mesh (1 vs 3): {worst_path:.2f} %")
+            halved, from_fine, path = _change(a[k], b[k]), _change(c[k], b[k]), _change(a[k], c[k])
+            worst_mesh, worst_path = max(worst_mesh, abs(halved)), max(worst_path, abs(path))
+            print(f"  {k:<21}{a[k]:>9.3f}{b[k]:>9.3f}{c[k]:>9.3f}{halved:>8.2f}%{from_fine:>8.2f}%{path:>8.2f}%")
+    print(f"\nlargest change of a measure when the interval is halved (1 vs 2): {worst_mesh:.2f} %")
+    print(f"largest difference between two solves on the default mesh (1 vs 3): {worst_path:.2f} %")
 
 
 if __name__ == "__main__":

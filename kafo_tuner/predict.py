@@ -21,7 +21,7 @@ from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, 
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
-from .solve import CONTINUATION_OPTIONS, ProgressFn, solve_ocp
+from .solve import ProgressFn, solve_ocp
 from .subject import Device, Subject
 from .template import gait_targets
 
@@ -84,13 +84,11 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
         f"knee {describe_setting(knee)}")
     lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh)
-    options = dict(ipopt_options or {})
     if lam_g0 is not None:
         log("predict: warm start with the neighbouring solution's multipliers")
-    elif from_other_mesh:
+    elif from_other_mesh:  # IPOPT's standard start: a small barrier parameter here made it wander far off
         log("predict: continuation from a solution on another mesh")
-        options = {**CONTINUATION_OPTIONS, **options}
-    out = solve_ocp(ocp, x0, progress=progress, options=options, lam_g0=lam_g0, lam_x0=lam_x0)
+    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
     return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
 

@@ -43,14 +43,6 @@ WARM_START_OPTIONS = {
 }
 
 
-# A solution interpolated from another mesh is nearly optimal, but its multipliers do not fit the new
-# layout: keep the point (small bound push), start the barrier small and derive the bound multipliers
-# from it (z = mu / slack), so IPOPT refines this optimum instead of re-centring and wandering off.
-CONTINUATION_OPTIONS = {"ipopt.mu_init": 1e-4, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6,
-                        "ipopt.slack_bound_push": 1e-6, "ipopt.slack_bound_frac": 1e-6,
-                        "ipopt.bound_mult_init_method": "mu-based"}
-
-
 @dataclass
 class SolveOutcome:
     """What IPOPT returned: scaled solution vector, status and timing."""
