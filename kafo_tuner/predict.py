@@ -79,14 +79,14 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     locked = ocp if is_locked_setting(knee) else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
-    start, from_other_mesh = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, mesh, ref.cycle_s, knee)
+    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, ref.cycle_s)
     x0 = ocp.pack(start)
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
         f"knee {describe_setting(knee)}")
     lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh)
     if lam_g0 is not None:
         log("predict: warm start with the neighbouring solution's multipliers")
-    elif from_other_mesh:  # IPOPT's standard start: a small barrier parameter here made it wander far off
+    elif warm_start is not None and warm_start.mesh != mesh:  # IPOPT's standard start (a small barrier wandered off)
         log("predict: continuation from a solution on another mesh")
     out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
@@ -115,13 +115,10 @@ def _guess_of(pred: Prediction) -> Guess:
                  np.asarray(pred.durations), pred.stride_m)
 
 
-def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh, mesh_name: str,
-                   cycle_s: float, knee: KneeSetting) -> tuple[Guess, bool]:
+def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh,
+                   cycle_s: float) -> Guess:
     """The reference on this mesh, or a previous prediction's nodes, interpolated segment by segment
-    when its mesh is laid out otherwise (another mesh, or a swing split differently by another t_c).
-
-    Also says whether the guess comes from another mesh.
-    """
+    when its mesh is laid out otherwise (another mesh, or a swing split differently by another t_c)."""
     source = None
     if warm_start is not None and warm_start.mesh in MESH_SIZES:
         source = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
@@ -133,14 +130,13 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
         g = _guess_of(warm_start)
     else:
         g = resample(_guess_of(warm_start), source, problem_mesh)
-    other_mesh = source is not None and warm_start.mesh != mesh_name
     # durations: keep the guess, but the knee-cycle segments take t_c exactly
     d = np.asarray(g.durations, float).copy()
     for i, seg in enumerate(problem_mesh.segments):
         lo, hi = seg.duration_bounds
         d[i] = min(max(d[i], lo), hi)
     g.durations = d
-    return g, other_mesh
+    return g
 
 
 def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subject, device: Device,
