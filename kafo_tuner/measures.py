@@ -246,7 +246,7 @@ def measures_between_nodes(model: Any, time: Any, q: Any, qd: Any, stance: Mappi
     ``stance`` holds for the interval that starts at each node. Between nodes q is the Hermite cubic
     through q and ``qd``; sampling it ``per_interval`` times per interval keeps a toe minimum or a hip
     peak that falls between nodes, and ends each swing within an eighth of an interval of its
-    touchdown (not one interval early), so measures do not move with the mesh.
+    touchdown (not one interval early): the measures do not depend on where the nodes fall.
     """
     t = _check_time(time)
     t_fine = subdivide(t, per_interval)
