@@ -38,6 +38,7 @@ from .data import load_json
 
 _DEFAULTS = load_json("devices/knee_trajectory_defaults.json")
 _FIELD_ORDER = ("k_a", "k_s", "k_w", "t_c")
+DEFAULT_KNEE_CYCLE_S = float(_DEFAULTS["t_c"])  # the default trajectory's t_c; the locked knee's mesh is split by it
 _K_A_MAX_DEG = 90.0
 _T_C_MAX_S = 3.0
 

@@ -217,64 +217,101 @@ def _knee_targets(setting: KneeSetting, time: np.ndarray, stance: Mapping[str, n
     return out
 
 
+def _point_errors(model: CrutchModel, data, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray,
+                  grf: np.ndarray, on_ground: Mapping[str, bool]) -> tuple[dict[str, float], np.ndarray]:
+    """Pelvis residual, torque and contact mismatches at one time point (``pinocchio.rnea``, contact models).
+
+    Returns the errors and the joint torques the motion demands (all 31 coordinates, N m / N).
+    """
+    radius = model.device.crutch_tip_radius_m
+    qp, vp, ap = model.to_pin(q), model.to_pin(qd), model.to_pin(qdd)
+    pin.forwardKinematics(model.pin, data, qp, vp)
+    fext = pin.StdVec_Force()
+    for _ in range(model.pin.njoints):
+        fext.append(pin.Force.Zero())
+    err = {"contact_mismatch_n": 0.0, "swing_contact_force_n": 0.0}
+    for c in CONTACTS:
+        sl = GRF_SLICES[c]
+        side = c[-1]
+        F = grf[sl.start:sl.start + 3]
+        if c.startswith("foot"):
+            mid = model.point_position(model.foot_mid_name(side), q)
+            M = grf[sl.start + 3:sl.start + 6] + np.cross(mid, F)
+            model_f, model_m = np.zeros(3), np.zeros(3)
+            for n in model.foot_unit_names(side):
+                p = model.point_position(n, q)
+                f = foot_unit_force(model.foot_unit_group(n), p, model.point_velocity(n, q, qd))
+                model_f += f
+                model_m += np.cross(p - mid, f)
+            mismatch = max(np.max(np.abs(model_f - F)), np.max(np.abs(model_m - grf[sl.start + 3:sl.start + 6])))
+        else:
+            tip = model.point_position(model.crutch_tip_name(side), q)
+            M = np.cross(tip - np.array([0.0, radius, 0.0]), F)
+            model_f = crutch_tip_force(radius, tip, model.point_velocity(model.crutch_tip_name(side), q, qd))
+            mismatch = np.max(np.abs(model_f - F))
+        if on_ground[c]:
+            err["contact_mismatch_n"] = max(err["contact_mismatch_n"], float(mismatch))
+        else:
+            err["swing_contact_force_n"] = max(err["swing_contact_force_n"], float(np.max(np.abs(model_f))))
+        jid = model.pin.getJointId(model.symbolic._wrench_joint(c))
+        fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(F, M))
+    demanded = model.from_pin(pin.rnea(model.pin, data, qp, vp, ap, fext))
+    err["pelvis_residual"] = float(np.max(np.abs(demanded[:6])))
+    err["torque_mismatch_nm"] = float(np.max(np.abs(demanded[6:] - tau)))
+    return err, demanded
+
+
+def _midpoints(x: np.ndarray, rate: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Value at each interval's midpoint of the cubic Hermite through ``x`` and its ``rate`` at the nodes."""
+    return 0.5 * (x[:-1] + x[1:]) + (h[:, None] / 8.0) * (rate[:-1] - rate[1:])
+
+
+def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray,
+                        stance: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """The same errors at every interval midpoint, where collocation imposes nothing: a discretisation estimate.
+
+    q, q-dot, q-ddot and tau are read off the collocated curves (cubic Hermite through each state and
+    its rate), the ground reactions linearly; stance is the interval's.
+    """
+    data = model.pin.createData()
+    h = np.diff(time)
+    q, qd, qdd = _midpoints(sol.q, sol.qd, h), _midpoints(sol.qd, sol.qdd, h), _midpoints(sol.qdd, sol.jerk, h)
+    tau, grf = _midpoints(sol.tau, sol.taud, h), 0.5 * (sol.grf[:-1] + sol.grf[1:])
+    worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0}
+    for k in range(len(h)):
+        err, _ = _point_errors(model, data, q[k], qd[k], qdd[k], tau[k], grf[k], {c: stance[c][k] for c in CONTACTS})
+        for name in worst:
+            worst[name] = max(worst[name], err[name])
+    return {k: round(v, 6) for k, v in worst.items()}
+
+
 def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.ndarray,
                       stance: Mapping[str, np.ndarray]) -> dict:
     """Recompute dynamics with ``pinocchio.rnea`` and contact forces numerically at every node.
 
     Reports the largest pelvis residual, torque mismatch, contact-force mismatch (stance) and
-    knee-trajectory error; ``passed`` is False if any exceeds ``CHECK_LIMITS``.
+    knee-trajectory error; ``passed`` is False if any exceeds ``CHECK_LIMITS``. ``between_nodes``
+    gives the same errors halfway between nodes, unconstrained by collocation (not part of ``passed``).
     """
     data = model.pin.createData()
-    N = ocp.N
-    radius = model.device.crutch_tip_radius_m
     knee_target = _knee_targets(ocp.spec.knee, time, stance)
     worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0, "knee_error_rad": 0.0,
              "swing_contact_force_n": 0.0}
-    jids = {b: model.pin.getJointId(model.symbolic._wrench_joint(b)) for b in model.wrench_bodies}
     demand: dict[str, float] = {}
-    for k in range(N):
-        q, qd, qdd = sol.q[k], sol.qd[k], sol.qdd[k]
-        qp, vp, ap = model.to_pin(q), model.to_pin(qd), model.to_pin(qdd)
-        pin.forwardKinematics(model.pin, data, qp, vp)
-        fext = pin.StdVec_Force()
-        for _ in range(model.pin.njoints):
-            fext.append(pin.Force.Zero())
-        for c in CONTACTS:
-            sl = GRF_SLICES[c]
-            side = c[-1]
-            F = sol.grf[k, sl.start:sl.start + 3]
-            if c.startswith("foot"):
-                mid = model.point_position(model.foot_mid_name(side), q)
-                M = sol.grf[k, sl.start + 3:sl.start + 6] + np.cross(mid, F)
-                model_f, model_m = np.zeros(3), np.zeros(3)
-                for n in model.foot_unit_names(side):
-                    p = model.point_position(n, q)
-                    f = foot_unit_force(model.foot_unit_group(n), p, model.point_velocity(n, q, qd))
-                    model_f += f
-                    model_m += np.cross(p - mid, f)
-                mismatch = max(np.max(np.abs(model_f - F)), np.max(np.abs(model_m - sol.grf[k, sl.start + 3:sl.start + 6])))
-            else:
-                tip = model.point_position(model.crutch_tip_name(side), q)
-                M = np.cross(tip - np.array([0.0, radius, 0.0]), F)
-                model_f = crutch_tip_force(radius, tip, model.point_velocity(model.crutch_tip_name(side), q, qd))
-                mismatch = np.max(np.abs(model_f - F))
-            if stance[c][k]:
-                worst["contact_mismatch_n"] = max(worst["contact_mismatch_n"], float(mismatch))
-            else:
-                worst["swing_contact_force_n"] = max(worst["swing_contact_force_n"], float(np.max(np.abs(model_f))))
-            jid = jids[c]
-            fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(F, M))
-        tau = model.from_pin(pin.rnea(model.pin, data, qp, vp, ap, fext))
+    for k in range(ocp.N):
+        err, tau = _point_errors(model, data, sol.q[k], sol.qd[k], sol.qdd[k], sol.tau[k], sol.grf[k],
+                                 {c: stance[c][k] for c in CONTACTS})
+        for name, value in err.items():
+            worst[name] = max(worst[name], value)
         for name in KNEES + HIPS:
             i = model.coordinate_index(name)
             demand[name] = max(demand.get(name, 0.0), float(abs(tau[i])))
-        worst["pelvis_residual"] = max(worst["pelvis_residual"], float(np.max(np.abs(tau[:6]))))
-        worst["torque_mismatch_nm"] = max(worst["torque_mismatch_nm"], float(np.max(np.abs(tau[6:] - sol.tau[k]))))
-        for j, kname in enumerate(KNEES):
+        for kname in KNEES:
             col = model.coordinate_index(kname)
-            worst["knee_error_rad"] = max(worst["knee_error_rad"], float(abs(q[col] - knee_target[kname][k])))
+            worst["knee_error_rad"] = max(worst["knee_error_rad"], float(abs(sol.q[k, col] - knee_target[kname][k])))
     result = {k: round(v, 9) for k, v in worst.items()}
     result["limits"] = dict(CHECK_LIMITS)
     result["torque_demand_nm"] = {k: round(v, 3) for k, v in demand.items()}
     result["passed"] = all(worst[k] <= CHECK_LIMITS[k] for k in CHECK_LIMITS)
+    result["between_nodes"] = between_node_errors(model, sol, time, stance)
     return result

@@ -33,3 +33,14 @@ def test_swing_after_the_knee_cycle_is_not_one_long_interval(mesh):
         h_rest_longest = rest.duration_bounds[1] / rest.n
         assert h_rest_longest <= 1.5 * h_cycle
         assert rest.n >= 2 if mesh != "coarse" else rest.n >= 1
+
+
+@pytest.mark.parametrize("mesh", ["coarse", "default", "fine"])
+def test_locked_knee_is_laid_out_like_the_default_trajectory(mesh):
+    """Same segments as a default knee setting (one solver serves both), but both swing parts free."""
+    locked, flexed = build_mesh(PATTERN, CYCLE_S, None, mesh), build_mesh(PATTERN, CYCLE_S, KneeTrajectory(k_a=30), mesh)
+    assert [(s.n, dict(s.stance), s.knee_side) for s in locked.segments] == \
+        [(s.n, dict(s.stance), s.knee_side) for s in flexed.segments]
+    for lk, fx in zip(locked.segments, flexed.segments):
+        if fx.knee_side:  # the knee cycle has t_c exactly when the knee moves, a free duration when locked
+            assert fx.duration_bounds == (0.7, 0.7) and lk.duration_bounds[0] < lk.duration_bounds[1]
