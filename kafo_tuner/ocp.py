@@ -2,8 +2,10 @@
 
 States q, qd, qdd (free coordinates) and joint torques tau; controls jerk, tau rate and the
 ground reactions of every contact (per foot a force and a moment about the foot midpoint, per
-crutch a force). Trapezoidal collocation on a multi-segment mesh: one duration variable per
-segment, so relative phase durations are free while the contact schedule stays on fixed nodes.
+crutch a force). Trapezoidal or Hermite-Simpson collocation on a multi-segment mesh: one duration
+variable per segment, so relative phase durations are free while the contact schedule stays on
+fixed nodes. Hermite-Simpson (separated form) adds every interval's midpoint as a collocation
+point with its own states and controls, where the same path constraints hold.
 
 The knees are not free: in stance and after the knee cycle they are locked at 0, during the knee
 cycle they follow theta(t). Their q, qd, qdd are therefore known numbers at every node (the
@@ -146,6 +148,20 @@ def prescribed_knees(mesh: Mesh, knee: KneeSetting) -> dict[str, np.ndarray]:
             vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
             vals[:, -1] = 0.0  # end of the knee cycle: locked again
             out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n + 1] = vals
+        k0 += seg.n
+    return out
+
+
+def prescribed_knee_midpoints(mesh: Mesh, knee: KneeSetting) -> dict[str, np.ndarray]:
+    """Knee q, qd, qdd halfway through every interval, (3, N) per knee coordinate."""
+    out = {k: np.zeros((3, mesh.n_intervals)) for k in KNEES}
+    k0 = 0
+    for seg in mesh.segments:
+        leg_knee = knee_for_side(knee, seg.knee_side) if seg.knee_side is not None else None
+        if leg_knee is not None:
+            t = (np.arange(seg.n) + 0.5) * leg_knee.t_c / seg.n
+            vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
+            out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n] = vals
         k0 += seg.n
     return out
 
@@ -336,6 +352,23 @@ class Guess:
     taud: np.ndarray    # (N+1, 25)
     durations: np.ndarray
     stride_m: float
+    mid: dict[str, np.ndarray] | None = None  # Hermite-Simpson midpoints, N rows: same keys as the nodes
+
+
+MIDPOINT_FIELDS = ("q", "qd", "qdd", "tau", "jerk", "taud", "grf")
+COLLOCATION = ("trapezoidal", "hermite_simpson")
+
+
+def hermite_midpoints(guess: Guess, h: np.ndarray) -> dict[str, np.ndarray]:
+    """Midpoint states on the cubic Hermite through each state and its rate; controls averaged."""
+    def mid(x, rate):
+        return 0.5 * (x[:-1] + x[1:]) + (h[:, None] / 8.0) * (rate[:-1] - rate[1:])
+
+    def avg(u):
+        return 0.5 * (u[:-1] + u[1:])
+
+    return {"q": mid(guess.q, guess.qd), "qd": mid(guess.qd, guess.qdd), "qdd": mid(guess.qdd, guess.jerk),
+            "tau": mid(guess.tau, guess.taud), "jerk": avg(guess.jerk), "taud": avg(guess.taud), "grf": avg(guess.grf)}
 
 
 @dataclass
@@ -351,6 +384,7 @@ class ProblemSpec:
     q_track: np.ndarray | None = None     # (N+1, 31) tracking targets
     tau_track: np.ndarray | None = None   # (N+1, 25)
     track_weights: np.ndarray | None = None  # (31,) for track_all
+    collocation: str = "trapezoidal"      # or "hermite_simpson"
 
 
 class CrutchOCP:
@@ -360,14 +394,18 @@ class CrutchOCP:
         unknown = set(spec.cost) - set(COST_TERMS)
         if unknown:
             raise ValueError(f"unknown cost terms {sorted(unknown)}; known: {', '.join(COST_TERMS)}")
+        if spec.collocation not in COLLOCATION:
+            raise ValueError(f"unknown collocation {spec.collocation!r}; choose one of {', '.join(COLLOCATION)}")
         self.model = model
         self.spec = spec
         self.nodes = nodes or NodeFunctions(model)
         self.scales = default_scales(model)
         self.N = spec.mesh.n_intervals
+        self.hs = spec.collocation == "hermite_simpson"
         self.free = np.array([i for i, c in enumerate(model.coordinates) if c not in KNEES])
         self.knee_cols = np.array([model.coordinates.index(k) for k in KNEES])
         self.knees = prescribed_knees(spec.mesh, spec.knee)
+        self.knees_mid = prescribed_knee_midpoints(spec.mesh, spec.knee)
         self._build()
 
     # ----- variable layout ---------------------------------------------------------------
@@ -377,10 +415,12 @@ class CrutchOCP:
         blocks = [("q", nf), ("qd", nf), ("qdd", nf), ("tau", 25), ("jerk", nf), ("taud", 25), ("grf", N_GRF)]
         self.layout = blocks
         syms = {name: ca.MX.sym(name, n, N + 1) for name, n in blocks}
+        # Hermite-Simpson: every interval's midpoint has its own states and controls (separated form)
+        msyms = {name: ca.MX.sym(name + "_mid", n, N if self.hs else 0) for name, n in blocks}
         nseg = len(self.spec.mesh.segments)
         dur = ca.MX.sym("durations", nseg)
         stride = ca.MX.sym("stride")
-        self.x = ca.vertcat(*[ca.vec(syms[n]) for n, _ in blocks], dur, stride)
+        self.x = ca.vertcat(*[ca.vec(syms[n]) for n, _ in blocks], *[ca.vec(msyms[n]) for n, _ in blocks], dur, stride)
         self.syms, self.dur, self.stride = syms, dur, stride
 
         sf = self.free
@@ -389,7 +429,8 @@ class CrutchOCP:
               "grf": np.array([S.force] * 3 + [S.moment] * 3 + [S.force] * 3 + [S.moment] * 3 + [S.force] * 6)}
         self.var_scale = sc
         phys = {n: ca.diag(ca.DM(sc[n])) @ syms[n] for n, _ in blocks}
-        self.phys = phys
+        mphys = {n: ca.diag(ca.DM(sc[n])) @ msyms[n] for n, _ in blocks}
+        self.phys, self.mphys = phys, mphys
 
         # full coordinate matrices: free rows from variables, knee rows prescribed
         sel = np.zeros((31, nf))
@@ -399,12 +440,13 @@ class CrutchOCP:
 
         # prescribed knee q, qd, qdd are NLP parameters, so one solver serves every knee setting
         self.p_knee = ca.MX.sym("knee", 6, N + 1)  # rows: (q, qd, qdd) x (right, left)
+        self.p_knee_mid = ca.MX.sym("knee_mid", 6, N if self.hs else 0)
 
-        def full(name: str, row: int) -> ca.MX:
-            known = self.p_knee[2 * row:2 * row + 2, :]
-            return ca.DM(sel) @ phys[name] + ca.DM(ksel) @ known
+        def full(values: dict, name: str, row: int, known_all: ca.MX) -> ca.MX:
+            known = known_all[2 * row:2 * row + 2, :]
+            return ca.DM(sel) @ values[name] + ca.DM(ksel) @ known
 
-        Q, QD, QDD = full("q", 0), full("qd", 1), full("qdd", 2)
+        Q, QD, QDD = (full(phys, n, r, self.p_knee) for r, n in enumerate(("q", "qd", "qdd")))
         self.Q, self.QD, self.QDD = Q, QD, QDD
         TAU, GRF = phys["tau"], phys["grf"]
 
@@ -417,14 +459,21 @@ class CrutchOCP:
             lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy() if np.ndim(lo) == 0 else np.asarray(lo, float).ravel())
             ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy() if np.ndim(hi) == 0 else np.asarray(hi, float).ravel())
 
-        # collocation defects (trapezoidal), scaled by the state's nominal value
+        # collocation defects, scaled by the state's nominal value
         seg_of = self.spec.mesh.segment_of_interval
         h = ca.vertcat(*[dur[seg_of[k]] / self.spec.mesh.segments[seg_of[k]].n for k in range(N)]).T  # 1 x N
         self.h = h
         for state, rate in (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud")):
             X, Xd = phys[state], phys[rate]
-            defect = X[:, 1:] - X[:, :-1] - 0.5 * (Xd[:, 1:] + Xd[:, :-1]) * ca.repmat(h, X.shape[0], 1)
-            add(ca.diag(ca.DM(1.0 / sc[state])) @ defect, 0.0, 0.0)
+            H = ca.repmat(h, X.shape[0], 1)
+            inv = ca.diag(ca.DM(1.0 / sc[state]))
+            if not self.hs:  # trapezoidal
+                add(inv @ (X[:, 1:] - X[:, :-1] - 0.5 * (Xd[:, 1:] + Xd[:, :-1]) * H), 0.0, 0.0)
+                continue
+            Xm, Xdm = mphys[state], mphys[rate]
+            # midpoint on the cubic Hermite of the interval, and Simpson's rule across it
+            add(inv @ (Xm - 0.5 * (X[:, :-1] + X[:, 1:]) - H / 8 * (Xd[:, :-1] - Xd[:, 1:])), 0.0, 0.0)
+            add(inv @ (X[:, 1:] - X[:, :-1] - H / 6 * (Xd[:, :-1] + 4 * Xdm + Xd[:, 1:])), 0.0, 0.0)
 
         # per-node model functions, mapped over nodes 0..N-1 (node N equals node 0 by periodicity)
         nodes = self.nodes.eval.map(N, "serial")
@@ -432,30 +481,19 @@ class CrutchOCP:
         (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, lateral, forward, costs) = out
         self.node_out = out
         b = self.spec.bounds
-        add(pelvis_res[0:3, :], -b.residual_n, b.residual_n)
-        add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm)
-        add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
-
         mesh = self.spec.mesh
-        stance = {c: mesh.node_stance(c)[:N] for c in CONTACTS}
-        tol_f = b.contact_tolerance_n
+        stance = {c: mesh.node_stance(c)[:N] for c in CONTACTS}  # node k's stance is its interval's
         grf_lo, grf_hi = self._grf_bounds(stance)
         self.grf_bounds = (grf_lo, grf_hi)
-        for c in CONTACTS:
-            rows = GRF_SLICES[c]
-            st = np.where(stance[c])[0]
-            if len(st):
-                # contact model = ground-reaction control in stance (force rows in N, moments in N m)
-                add(grf_mis[rows, st] / S.force, -tol_f / S.force, tol_f / S.force)
-            sw = np.where(~stance[c])[0]
-            if len(sw):
-                heights = {"foot_r": h_r, "foot_l": h_l, "crutch_r": tip_h[0, :], "crutch_l": tip_h[1, :]}[c]
-                add(heights[:, sw], b.swing_clearance_m, np.inf)
-        slip_rows = {"foot_r": slice(0, 2), "foot_l": slice(2, 4), "crutch_r": slice(4, 6), "crutch_l": slice(6, 8)}
-        for c in CONTACTS:
-            st = np.where(stance[c])[0]
-            if len(st):
-                add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s)
+        self._point_constraints(out, stance, add)
+        mid_costs = None
+        if self.hs:
+            Qm, QDm, QDDm = (full(mphys, n, r, self.p_knee_mid) for r, n in enumerate(("q", "qd", "qdd")))
+            self.Qm = Qm
+            mid_out = nodes(Qm, QDm, QDDm, mphys["tau"], mphys["grf"])
+            self._point_constraints(mid_out, stance, add)
+            mid_costs = mid_out[9]
+
         # no sliding: in each stance, the foot midpoint / crutch tip stays where it touched down
         for row, c in enumerate(CONTACTS):
             for run in _stance_runs(stance[c]):
@@ -490,8 +528,31 @@ class CrutchOCP:
         self.g = ca.vertcat(*g)
         self.lbg = np.concatenate(lbg)
         self.ubg = np.concatenate(ubg)
-        self.f, self.cost_parts = self._cost(costs, h)
+        self.f, self.cost_parts = self._cost(costs, h, mid_costs)
         self._variable_bounds()
+
+    def _point_constraints(self, out, stance: Mapping[str, np.ndarray], add) -> None:
+        """Dynamics, contact and swing constraints at N collocation points (nodes, or midpoints) of known stance."""
+        (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, _lateral, _forward, _costs) = out
+        b, S = self.spec.bounds, self.scales
+        add(pelvis_res[0:3, :], -b.residual_n, b.residual_n)
+        add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm)
+        add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
+        tol_f = b.contact_tolerance_n
+        heights = {"foot_r": h_r, "foot_l": h_l, "crutch_r": tip_h[0, :], "crutch_l": tip_h[1, :]}
+        slip_rows = {"foot_r": slice(0, 2), "foot_l": slice(2, 4), "crutch_r": slice(4, 6), "crutch_l": slice(6, 8)}
+        for c in CONTACTS:
+            st = np.where(stance[c])[0]
+            if len(st):
+                # contact model = ground-reaction control in stance (force rows in N, moments in N m)
+                add(grf_mis[GRF_SLICES[c], st] / S.force, -tol_f / S.force, tol_f / S.force)
+            sw = np.where(~stance[c])[0]
+            if len(sw):
+                add(heights[c][:, sw], b.swing_clearance_m, np.inf)
+        for c in CONTACTS:
+            st = np.where(stance[c])[0]
+            if len(st):
+                add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s)
 
     def _grf_bounds(self, stance) -> tuple[np.ndarray, np.ndarray]:
         """Ground-reaction control bounds (physical): zero in swing, normal force >= 0 in stance."""
@@ -508,14 +569,16 @@ class CrutchOCP:
             hi[np.ix_(idx, ~st)] = 0.0
         return lo, hi
 
-    def _cost(self, costs: ca.MX, h: ca.MX):
-        """Weighted cost: the chosen terms integrated (trapezoidal weights), each normalised by its scale, over T.
+    def _cost(self, costs: ca.MX, h: ca.MX, mid_costs: ca.MX | None = None):
+        """Weighted cost: the chosen terms integrated over the cycle, each normalised by its scale, over T.
 
-        The study minimises the integral itself. Divided by the free cycle duration T it is the cycle
-        mean: measured on the default mesh (SCI subject, locked knee from the reference), the integral
-        took 856 IPOPT iterations (405 s) against 217 (100 s), and the integral over a constant
-        reference duration wandered past 450. Both end with the durations on their bounds (the
-        integral at the shortest cycle, the mean at the longest), so neither follows the study's trends.
+        Trapezoidal weights on the nodes; with Hermite-Simpson, Simpson's rule (nodes 1/6, midpoint
+        4/6 of each interval). The study minimises the integral itself. Divided by the free cycle
+        duration T it is the cycle mean: measured on the default mesh (SCI subject, locked knee from
+        the reference), the integral took 856 IPOPT iterations (405 s) against 217 (100 s), and the
+        integral over a constant reference duration wandered past 450. Both end with the durations on
+        their bounds (the integral at the shortest cycle, the mean at the longest), so neither follows
+        the study's trends.
         """
         spec = self.spec
         N = self.N
@@ -523,41 +586,23 @@ class CrutchOCP:
         self.p_tautrack = ca.MX.sym("tau_track", 25, N + 1)
         w_node = 0.5 * (ca.horzcat(h, 0) + ca.horzcat(0, h))  # 1 x (N+1) trapezoid weights
         w_node = w_node[:, :N] + ca.horzcat(w_node[:, N], ca.MX.zeros(1, N - 1))  # node N folds onto node 0
+        nodes = {"costs": costs, "Q": self.Q[:, :N], "tau": self.phys["tau"][:, :N], "jerk": self.phys["jerk"][:, :N],
+                 "taud": self.phys["taud"][:, :N], "q_track": self.p_qtrack[:, :N], "tau_track": self.p_tautrack[:, :N]}
+        if mid_costs is not None:
+            m = self.mphys
+            mids = {"costs": mid_costs, "Q": self.Qm, "tau": m["tau"], "jerk": m["jerk"], "taud": m["taud"],
+                    "q_track": 0.5 * (self.p_qtrack[:, :N] + self.p_qtrack[:, 1:]),
+                    "tau_track": 0.5 * (self.p_tautrack[:, :N] + self.p_tautrack[:, 1:])}
         parts = {}
-        S = self.scales
-        mass_scale = self.model.body_weight_n * self.model.subject.height_m
         for term, weight in spec.cost.items():
             if weight == 0:
                 continue
-            if term in self.nodes.cost_index:
-                vals = costs[self.nodes.cost_index[term], :]
-                norm = {"angular_momentum": (0.02 * mass_scale) ** 2 / 9.81, "lumbar_power": (0.01 * mass_scale) ** 2,
-                        "joint_power": (0.05 * mass_scale) ** 2, "knee_torque": 25.0 ** 2}[term]
-            elif term == "jerk":
-                vals = ca.sum1((self.phys["jerk"][:, :N] / ca.DM(self.var_scale["jerk"])) ** 2)
-                norm = float(len(self.free))
-            elif term == "torque_change":
-                vals = ca.sum1((self.phys["taud"][:, :N] / S.taud) ** 2)
-                norm = 25.0
-            elif term == "track_all":
-                wq = ca.DM(spec.track_weights if spec.track_weights is not None else np.ones(31))
-                err = self.Q[:, :N] - self.p_qtrack[:, :N]
-                vals = ca.sum1(ca.diag(wq) @ err ** 2)
-                norm = (3 * np.pi / 180) ** 2 * 31
-            elif term == "track_upper_limbs":
-                idx = list(range(17, 31))
-                err = self.Q[idx, :N] - self.p_qtrack[idx, :N]
-                vals = ca.sum1(err ** 2)
-                norm = (5 * np.pi / 180) ** 2 * len(idx)
-            elif term == "track_torques":
-                names = self.model.coordinates[6:]
-                idx = [names.index(c) for c in LUMBAR + HIP_FLEXION]
-                err = self.phys["tau"][idx, :N] - self.p_tautrack[idx, :N]
-                vals = ca.sum1(err ** 2)
-                norm = (0.02 * mass_scale) ** 2 * len(idx)
-            else:  # pragma: no cover - guarded in __init__
-                raise ValueError(term)
-            parts[term] = ca.mtimes(w_node, vals.T) / norm
+            vals, norm = self._term(term, nodes)
+            if mid_costs is None:
+                parts[term] = ca.mtimes(w_node, vals.T) / norm
+            else:  # Simpson: a node carries h/6 of each interval it bounds (a third of its trapezoid weight)
+                mid_vals, _ = self._term(term, mids)
+                parts[term] = (ca.mtimes(w_node, vals.T) / 3 + ca.mtimes(h, mid_vals.T) * (2 / 3)) / norm
         self.term_names = tuple(parts)
         self.p_weight = ca.MX.sym("weights", len(parts))
         self.p_scale = ca.MX.sym("term_scales", len(parts))
@@ -565,27 +610,54 @@ class CrutchOCP:
         f = sum((self.p_weight[i] * parts[t] / self.p_scale[i] for i, t in enumerate(parts)), ca.MX(0)) / self.T
         return f, parts
 
+    def _term(self, term: str, at: Mapping[str, ca.MX]) -> tuple[ca.MX, float]:
+        """One cost term's integrand (1 x points) at a set of collocation points, and its normalising scale."""
+        spec, S = self.spec, self.scales
+        mass_scale = self.model.body_weight_n * self.model.subject.height_m
+        if term in self.nodes.cost_index:
+            norm = {"angular_momentum": (0.02 * mass_scale) ** 2 / 9.81, "lumbar_power": (0.01 * mass_scale) ** 2,
+                    "joint_power": (0.05 * mass_scale) ** 2, "knee_torque": 25.0 ** 2}[term]
+            return at["costs"][self.nodes.cost_index[term], :], norm
+        if term == "jerk":
+            return ca.sum1((at["jerk"] / ca.DM(self.var_scale["jerk"])) ** 2), float(len(self.free))
+        if term == "torque_change":
+            return ca.sum1((at["taud"] / S.taud) ** 2), 25.0
+        if term == "track_all":
+            wq = ca.DM(spec.track_weights if spec.track_weights is not None else np.ones(31))
+            return ca.sum1(ca.diag(wq) @ (at["Q"] - at["q_track"]) ** 2), (3 * np.pi / 180) ** 2 * 31
+        if term == "track_upper_limbs":
+            idx = list(range(17, 31))
+            return ca.sum1((at["Q"][idx, :] - at["q_track"][idx, :]) ** 2), (5 * np.pi / 180) ** 2 * len(idx)
+        if term == "track_torques":
+            names = self.model.coordinates[6:]
+            idx = [names.index(c) for c in LUMBAR + HIP_FLEXION]
+            return ca.sum1((at["tau"][idx, :] - at["tau_track"][idx, :]) ** 2), (0.02 * mass_scale) ** 2 * len(idx)
+        raise ValueError(term)  # pragma: no cover - guarded in __init__
+
     @property
     def p(self) -> ca.MX:
-        """All NLP parameters: prescribed knees, tracking targets, cost weights and term scales."""
-        return ca.vertcat(ca.vec(self.p_knee), ca.vec(self.p_qtrack), ca.vec(self.p_tautrack),
+        """All NLP parameters: prescribed knees (nodes, midpoints), tracking targets, cost weights and term scales."""
+        return ca.vertcat(ca.vec(self.p_knee), ca.vec(self.p_knee_mid), ca.vec(self.p_qtrack), ca.vec(self.p_tautrack),
                           self.p_weight, self.p_scale)
 
     def p_value(self) -> np.ndarray:
         """Numeric parameter vector for this problem (same order as ``p``)."""
         N = self.N
         knee = np.vstack([self.knees[k][row] for row in range(3) for k in KNEES])
+        knee_mid = np.vstack([self.knees_mid[k][row] for row in range(3) for k in KNEES]) if self.hs else np.zeros((6, 0))
         qt = self.spec.q_track.T if self.spec.q_track is not None else np.zeros((31, N + 1))
         tt = self.spec.tau_track.T if self.spec.tau_track is not None else np.zeros((25, N + 1))
         w = [self.spec.cost[t] for t in self.term_names]
         sc = [self.term_scales[t] for t in self.term_names]
-        return np.concatenate([knee.ravel(order="F"), qt.ravel(order="F"), tt.ravel(order="F"), w, sc])
+        return np.concatenate([knee.ravel(order="F"), knee_mid.ravel(order="F"), qt.ravel(order="F"),
+                               tt.ravel(order="F"), w, sc])
 
     def structure_key(self) -> str:
         """Everything that fixes the NLP's symbolic structure (not its bounds or parameters)."""
         m = self.model
         segs = tuple((seg.n, tuple(sorted(seg.stance.items())), seg.knee_side) for seg in self.spec.mesh.segments)
         return repr((m.subject.model_dump_json(), m.device.model_dump_json(), segs, self.term_names,
+                     self.spec.collocation,
                      None if self.spec.track_weights is None else tuple(np.round(self.spec.track_weights, 12))))
 
     def term_values(self, x: np.ndarray) -> dict[str, float]:
@@ -599,31 +671,26 @@ class CrutchOCP:
         self.term_scales = {t: max(abs(scales.get(t, 1.0)), floor) for t in self.term_names}
 
     def _variable_bounds(self) -> None:
-        """Box bounds of the scaled decision vector."""
+        """Box bounds of the scaled decision vector: node blocks, midpoint blocks, durations, stride."""
         N, sf, b = self.N, self.free, self.spec.bounds
-        lo, hi = [], []
-
-        def box(name, l, u):
-            s = self.var_scale[name][:, None]
-            lo.append((np.broadcast_to(l, (len(s), N + 1)) / s).ravel(order="F"))
-            hi.append((np.broadcast_to(u, (len(s), N + 1)) / s).ravel(order="F"))
-
-        ql, qu = b.q_lower[sf][:, None].copy(), b.q_upper[sf][:, None].copy()
-        ql = np.repeat(ql, N + 1, axis=1)
-        qu = np.repeat(qu, N + 1, axis=1)
+        ql, qu = np.repeat(b.q_lower[sf][:, None], N + 1, axis=1), np.repeat(b.q_upper[sf][:, None], N + 1, axis=1)
         free_names = [self.model.coordinates[i] for i in sf]
         # fix the pelvis' forward and lateral position at the cycle start (translation invariance)
         for name in ("pelvis_tx", "pelvis_tz"):
             i = free_names.index(name)
             ql[i, 0] = qu[i, 0] = 0.0
-        box("q", ql, qu)
-        box("qd", np.full((len(sf), 1), -20.0), np.full((len(sf), 1), 20.0))
-        box("qdd", np.full((len(sf), 1), -200.0), np.full((len(sf), 1), 200.0))
-        box("tau", b.tau_lower[:, None], b.tau_upper[:, None])
-        box("jerk", np.full((len(sf), 1), -5000.0), np.full((len(sf), 1), 5000.0))
-        box("taud", np.full((25, 1), -1e4), np.full((25, 1), 1e4))
         gl, gu = self.grf_bounds
-        box("grf", gl, gu)
+        common = {"qd": (-20.0, 20.0), "qdd": (-200.0, 200.0), "tau": (b.tau_lower[:, None], b.tau_upper[:, None]),
+                  "jerk": (-5000.0, 5000.0), "taud": (-1e4, 1e4)}
+        at_nodes = dict(common, q=(ql, qu), grf=(gl, gu))
+        # a midpoint has its interval's stance; the cycle-start pin is node 0's alone
+        at_mids = dict(common, q=(b.q_lower[sf][:, None], b.q_upper[sf][:, None]), grf=(gl[:, :N], gu[:, :N]))
+        lo, hi = [], []
+        for limits, ncol in ((at_nodes, N + 1),) + (((at_mids, N),) if self.hs else ()):
+            for name, n in self.layout:
+                s = self.var_scale[name][:, None]
+                for side, out in zip(limits[name], (lo, hi)):
+                    out.append((np.broadcast_to(side, (n, ncol)) / s).ravel(order="F"))
         segs = self.spec.mesh.segments
         lo.append(np.array([s.duration_bounds[0] for s in segs]))
         hi.append(np.array([s.duration_bounds[1] for s in segs]))
@@ -633,36 +700,51 @@ class CrutchOCP:
         self.ubx = np.concatenate(hi)
 
     # ----- packing ------------------------------------------------------------------------
-    def pack(self, guess: Guess) -> np.ndarray:
-        """Scaled decision vector from a physical guess (node rows)."""
+    def _free_columns(self, values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The decision-variable columns of each block (coordinate blocks without the prescribed knees)."""
         sf = self.free
-        mats = {"q": guess.q[:, sf], "qd": guess.qd[:, sf], "qdd": guess.qdd[:, sf], "tau": guess.tau,
-                "jerk": guess.jerk[:, sf], "taud": guess.taud, "grf": guess.grf}
+        return {n: values[n][:, sf] if n in ("q", "qd", "qdd", "jerk") else values[n] for n, _ in self.layout}
+
+    def pack(self, guess: Guess) -> np.ndarray:
+        """Scaled decision vector from a physical guess (node rows; midpoints from ``guess.mid`` or its curves)."""
+        mats = self._free_columns(vars(guess))
         parts = [(mats[n].T / self.var_scale[n][:, None]).ravel(order="F") for n, _ in self.layout]
+        if self.hs:
+            mid = guess.mid
+            if mid is None or mid["q"].shape[0] != self.N:
+                mid = hermite_midpoints(guess, np.diff(self.spec.mesh.node_times(guess.durations)))
+            mats = self._free_columns(mid)
+            parts += [(mats[n].T / self.var_scale[n][:, None]).ravel(order="F") for n, _ in self.layout]
         parts.append(np.asarray(guess.durations, float))
         parts.append(np.array([guess.stride_m]))
         return np.clip(np.concatenate(parts), self.lbx, self.ubx)
 
     def unpack(self, x: np.ndarray) -> Guess:
-        """Physical trajectories (node rows, all 31 coordinates) from a scaled decision vector."""
+        """Physical trajectories (node rows, all 31 coordinates; midpoints in ``mid``) from a scaled decision vector."""
         x = np.asarray(x, float).ravel()
         N, sf = self.N, self.free
-        out, k = {}, 0
-        for name, n in self.layout:
-            m = x[k:k + n * (N + 1)].reshape((n, N + 1), order="F") * self.var_scale[name][:, None]
-            out[name] = m.T
-            k += n * (N + 1)
+        k = 0
+
+        def read(ncol: int, knees: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+            nonlocal k
+            out = {}
+            for name, n in self.layout:
+                m = (x[k:k + n * ncol].reshape((n, ncol), order="F") * self.var_scale[name][:, None]).T
+                k += n * ncol
+                if name in ("q", "qd", "qdd", "jerk"):  # all 31 coordinates, knees prescribed (jerk: zero)
+                    full = np.zeros((ncol, 31))
+                    full[:, sf] = m
+                    row = ("q", "qd", "qdd").index(name) if name != "jerk" else None
+                    for j, kname in enumerate(KNEES):
+                        if row is not None:
+                            full[:, self.knee_cols[j]] = knees[kname][row]
+                    m = full
+                out[name] = m
+            return out
+
+        nodes = read(N + 1, self.knees)
+        mid = read(N, self.knees_mid) if self.hs else None
         durations = x[k:k + len(self.spec.mesh.segments)]
         stride = float(x[-1])
-
-        def full(name, row):
-            m = np.zeros((N + 1, 31))
-            m[:, sf] = out[name]
-            for j, kname in enumerate(KNEES):
-                m[:, self.knee_cols[j]] = self.knees[kname][row]
-            return m
-
-        jerk = np.zeros((N + 1, 31))
-        jerk[:, sf] = out["jerk"]
-        return Guess(full("q", 0), full("qd", 1), full("qdd", 2), out["tau"], out["grf"], jerk, out["taud"],
-                     durations, stride)
+        return Guess(nodes["q"], nodes["qd"], nodes["qdd"], nodes["tau"], nodes["grf"], nodes["jerk"], nodes["taud"],
+                     durations, stride, mid)

@@ -48,13 +48,14 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             pattern: str = "four_point_alternating", warm_start: Prediction | None = None, mesh: str = "default",
             progress: ProgressFn | None = None, cost: Mapping[str, float] | None = None,
             reference: ReferenceCycle | None = None, log: Callable[[str], None] = lambda s: None,
-            ipopt_options: dict | None = None) -> Prediction:
+            ipopt_options: dict | None = None, collocation: str = "trapezoidal") -> Prediction:
     """Predict one gait cycle; ``knee=None`` is the locked knee. Never raises for a solver failure.
 
     ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
 
     The result carries ``converged``, ``status`` and the independent ``check``; a setting the
-    motor or the hips cannot produce ends with ``infeasible_reason`` set.
+    motor or the hips cannot produce ends with ``infeasible_reason`` set. ``collocation`` is
+    ``"trapezoidal"`` or ``"hermite_simpson"`` (each interval's midpoint a collocation point too).
     """
     device = device or Device()
     pat = load_pattern(pattern)
@@ -67,7 +68,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     limits = hip_limits(ref, subject.hip_capacity)
     bounds = default_bounds(model, device.knee_motor_peak_torque_nm, limits)
     spec = ProblemSpec(problem_mesh, knee, bounds, targets.speed_m_s, targets.stride_m,
-                       cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None)
+                       cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None, collocation=collocation)
     ref_on_mesh = resample(ref.guess, ref_mesh, build_mesh(pat, ref.cycle_s, None, mesh))
     if {"track_all", "track_upper_limbs", "track_torques"} & set(spec.cost):
         spec.q_track, spec.tau_track = ref_on_mesh.q, ref_on_mesh.tau
@@ -75,7 +76,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
 
     # term scales from the reference (locked knee, same mesh), so every setting has the same objective
     locked_spec = ProblemSpec(build_mesh(pat, ref.cycle_s, None, mesh), None, bounds, targets.speed_m_s,
-                              targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track)
+                              targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track,
+                              collocation=collocation)
     locked = ocp if is_locked_setting(knee) else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
@@ -83,7 +85,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     x0 = ocp.pack(start)
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
         f"knee {describe_setting(knee)}")
-    lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh)
+    lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh, collocation)
     if lam_g0 is not None:
         log("predict: warm start with the neighbouring solution's multipliers")
     elif warm_start is not None and warm_start.mesh != mesh:  # IPOPT's standard start (a small barrier wandered off)
@@ -93,10 +95,12 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
 
 
-def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP,
-                      mesh_name: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP, mesh_name: str,
+                      collocation: str) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The previous solution's IPOPT multipliers when it was solved on the same problem layout."""
     if warm_start is None or warm_start.mesh != mesh_name or not warm_start.converged:
+        return None, None
+    if warm_start.extra.get("collocation", "trapezoidal") != collocation:
         return None, None
     mult = warm_start.extra.get("multipliers") or {}
     lam_g, lam_x = np.asarray(mult.get("lam_g", []), float), np.asarray(mult.get("lam_x", []), float)
@@ -106,13 +110,15 @@ def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP,
 
 
 def _guess_of(pred: Prediction) -> Guess:
-    """A prediction's nodes as a ``Guess`` (physical units)."""
+    """A prediction's nodes (and Hermite-Simpson midpoints, if it has them) as a ``Guess`` (physical units)."""
+    mid = pred.extra.get("midpoints")
     return Guess(pred.q, pred.qd, pred.qdd, pred.tau,
                  np.column_stack([np.hstack([pred.grf[c], pred.grf_moments[c]]) if c.startswith("foot") else pred.grf[c]
                                   for c in CONTACTS]),
                  np.asarray(pred.extra.get("jerk", np.zeros_like(pred.q))),
                  np.asarray(pred.extra.get("taud", np.zeros_like(pred.tau))),
-                 np.asarray(pred.durations), pred.stride_m)
+                 np.asarray(pred.durations), pred.stride_m,
+                 {k: np.asarray(v, float) for k, v in mid.items()} if mid else None)
 
 
 def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh,
@@ -178,6 +184,8 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         stride_m=sol.stride_m, infeasible_reason=infeasible,
         extra={"jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
                "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales,
+               "collocation": ocp.spec.collocation,
+               "midpoints": None if sol.mid is None else {k: v.tolist() for k, v in sol.mid.items()},
                # IPOPT multipliers of the scaled problem: a neighbouring setting warm-starts from them
                "multipliers": {"lam_g": out.lam_g.tolist(), "lam_x": out.lam_x.tolist()}})
 
@@ -268,15 +276,20 @@ def _midpoints(x: np.ndarray, rate: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray,
                         stance: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """The same errors at every interval midpoint, where collocation imposes nothing: a discretisation estimate.
+    """The same errors at every interval midpoint; stance is the interval's.
 
-    q, q-dot, q-ddot and tau are read off the collocated curves (cubic Hermite through each state and
-    its rate), the ground reactions linearly; stance is the interval's.
+    Trapezoidal collocation imposes nothing there, so this estimates its discretisation error: q,
+    q-dot, q-ddot and tau are read off the collocated curves (cubic Hermite through each state and
+    its rate), the ground reactions linearly. A Hermite-Simpson solution carries its midpoints
+    (``sol.mid``, collocation points of their own), and those are checked.
     """
     data = model.pin.createData()
     h = np.diff(time)
-    q, qd, qdd = _midpoints(sol.q, sol.qd, h), _midpoints(sol.qd, sol.qdd, h), _midpoints(sol.qdd, sol.jerk, h)
-    tau, grf = _midpoints(sol.tau, sol.taud, h), 0.5 * (sol.grf[:-1] + sol.grf[1:])
+    if sol.mid is not None:
+        q, qd, qdd, tau, grf = (sol.mid[k] for k in ("q", "qd", "qdd", "tau", "grf"))
+    else:
+        q, qd, qdd = _midpoints(sol.q, sol.qd, h), _midpoints(sol.qd, sol.qdd, h), _midpoints(sol.qdd, sol.jerk, h)
+        tau, grf = _midpoints(sol.tau, sol.taud, h), 0.5 * (sol.grf[:-1] + sol.grf[1:])
     worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0}
     for k in range(len(h)):
         err, _ = _point_errors(model, data, q[k], qd[k], qdd[k], tau[k], grf[k], {c: stance[c][k] for c in CONTACTS})
@@ -291,7 +304,9 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
 
     Reports the largest pelvis residual, torque mismatch, contact-force mismatch (stance) and
     knee-trajectory error; ``passed`` is False if any exceeds ``CHECK_LIMITS``. ``between_nodes``
-    gives the same errors halfway between nodes, unconstrained by collocation (not part of ``passed``).
+    gives the same errors halfway between nodes: with trapezoidal collocation unconstrained there (an
+    estimate, not part of ``passed``); with Hermite-Simpson the midpoints are collocation points and
+    must pass too.
     """
     data = model.pin.createData()
     knee_target = _knee_targets(ocp.spec.knee, time, stance)
@@ -312,6 +327,7 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
     result = {k: round(v, 9) for k, v in worst.items()}
     result["limits"] = dict(CHECK_LIMITS)
     result["torque_demand_nm"] = {k: round(v, 3) for k, v in demand.items()}
-    result["passed"] = all(worst[k] <= CHECK_LIMITS[k] for k in CHECK_LIMITS)
     result["between_nodes"] = between_node_errors(model, sol, time, stance)
+    checked = [worst] + ([result["between_nodes"]] if sol.mid is not None else [])
+    result["passed"] = all(w[k] <= CHECK_LIMITS[k] for w in checked for k in CHECK_LIMITS if k in w)
     return result
