@@ -5,17 +5,20 @@ For the locked knee and k_a = 30 deg (default SCI subject) it solves:
 1. the default mesh as a user would (locked knee from the reference, k_a = 30 deg warm-started
    from the locked knee);
 2. the fine mesh (every interval halved) the same way;
-3. the default mesh again, starting from 2 (its nodes are every other node of 2).
+3. the default mesh again, starting from 2 (its nodes are every other node of 2);
+4. the fine mesh again, starting from 1 (1 interpolated on its collocated curves).
 
-1 against 2 is the change when the interval is halved. 3 tells whether that change is the
-discretisation or the optimiser's path: if the default mesh had an optimum next to 2's, 3 would
-stay there (3 = 2 up to the discretisation); if 3 returns to 1 instead, the optima themselves move
-with the mesh. Results go through the results cache (KAFO_CACHE_DIR), except 3, which is the same
-request as 1.
-Run: python benchmarks/mesh_study.py
+1 against 2 is the change when the interval is halved. 3 and 4 tell whether that change is the
+discretisation or the optimiser's path: if each mesh had an optimum next to the other's, 3 would
+stay at 2 and 4 at 1 (up to the discretisation); if they return to their own mesh's solution or
+go elsewhere, the optima themselves move with the mesh. Results 1 and 2 go through the results
+cache (KAFO_CACHE_DIR); 3 and 4 are solved every run.
+Run: python benchmarks/mesh_study.py [--collocation hermite_simpson]
 """
 
 from __future__ import annotations
+
+import argparse
 
 from kafo_tuner import KneeTrajectory, Subject, predict
 from kafo_tuner.results_store import cached_predict
@@ -40,26 +43,42 @@ def _change(a: float, b: float) -> float:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--collocation", default="trapezoidal", choices=["trapezoidal", "hermite_simpson"])
+    args = ap.parse_args()
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
+    trapezoidal = args.collocation == "trapezoidal"
+
+    def solve(knee, mesh, warm, name, cached):
+        if cached and trapezoidal:  # the results cache knows the default collocation only
+            return cached_predict(subject, knee=knee, mesh=mesh, warm_start=warm, progress=_progress(name))
+        return predict(subject, knee=knee, mesh=mesh, warm_start=warm, progress=_progress(name),
+                       collocation=args.collocation)
+
+    print(f"collocation: {args.collocation}")
     locked_first = locked_fine = None
     worst_mesh = worst_path = 0.0
     for label, knee in (("locked knee", None), ("k_a = 30 deg", KneeTrajectory(k_a=30))):
-        first = cached_predict(subject, knee=knee, mesh="default", warm_start=locked_first, progress=_progress("1"))
-        fine = cached_predict(subject, knee=knee, mesh="fine", warm_start=locked_fine, progress=_progress("2"))
-        again = predict(subject, knee=knee, mesh="default", warm_start=fine,  # not cached: same request as 1
-                        progress=_progress("3"))
+        first = solve(knee, "default", locked_first, "1", cached=True)
+        fine = solve(knee, "fine", locked_fine, "2", cached=True)
+        again = solve(knee, "default", fine, "3", cached=False)
+        refined = solve(knee, "fine", first, "4", cached=False)
         if knee is None:
             locked_first, locked_fine = first, fine
         print(f"\n{label}")
-        for name, p in (("1 default", first), ("2 fine", fine), ("3 default, from 2", again)):
+        runs = (("1 default", first), ("2 fine", fine), ("3 default, from 2", again), ("4 fine, from 1", refined))
+        for name, p in runs:
             print(f"  {name:<19} {p.q.shape[0] - 1:>3} intervals  usable={p.usable}  {p.iterations:>4} it  "
-                  f"{p.solve_time_s:>6.0f} s  objective {p.extra['objective']:.5f}")
-        print(f"  {'measure':<21}{'1':>9}{'2':>9}{'3':>9}{'1 vs 2':>9}{'3 vs 2':>9}{'1 vs 3':>9}")
-        a, b, c = _flat(first.measures), _flat(fine.measures), _flat(again.measures)
+                  f"{p.solve_time_s:>6.0f} s  objective {p.extra['objective']:.5f}  "
+                  f"between nodes: pelvis {p.check['between_nodes']['pelvis_residual']:.2f}, "
+                  f"contact {p.check['between_nodes']['contact_mismatch_n']:.1f} N")
+        print(f"  {'measure':<21}{'1':>9}{'2':>9}{'3':>9}{'4':>9}{'1 vs 2':>9}{'3 vs 2':>9}{'4 vs 1':>9}")
+        a, b, c, d = (_flat(p.measures) for _, p in runs)
         for k in a:
-            halved, from_fine, path = _change(a[k], b[k]), _change(c[k], b[k]), _change(a[k], c[k])
-            worst_mesh, worst_path = max(worst_mesh, abs(halved)), max(worst_path, abs(path))
-            print(f"  {k:<21}{a[k]:>9.3f}{b[k]:>9.3f}{c[k]:>9.3f}{halved:>8.2f}%{from_fine:>8.2f}%{path:>8.2f}%")
+            halved, from_fine, refine = _change(a[k], b[k]), _change(c[k], b[k]), _change(d[k], a[k])
+            worst_mesh, worst_path = max(worst_mesh, abs(halved)), max(worst_path, abs(_change(a[k], c[k])))
+            print(f"  {k:<21}{a[k]:>9.3f}{b[k]:>9.3f}{c[k]:>9.3f}{d[k]:>9.3f}"
+                  f"{halved:>8.2f}%{from_fine:>8.2f}%{refine:>8.2f}%")
     print(f"\nlargest change of a measure when the interval is halved (1 vs 2): {worst_mesh:.2f} %")
     print(f"largest difference between two solves on the default mesh (1 vs 3): {worst_path:.2f} %")
 
