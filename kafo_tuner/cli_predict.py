@@ -20,6 +20,8 @@ def register(sub) -> None:
     k.add_argument("--tc", type=float, default=None, help="flexion-extension duration, s")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern name")
     p.add_argument("--mesh", default="default", choices=("coarse", "default", "fine"), help="collocation mesh")
+    p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson"),
+                   help="collocation scheme (hermite_simpson: each interval's midpoint too; about 2x the time)")
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 
@@ -54,8 +56,10 @@ def cmd_predict(args: argparse.Namespace) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} on the {args.mesh} mesh ...")
-    pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log)
+    log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} on the {args.mesh} mesh "
+        f"({args.collocation}) ...")
+    pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log,
+                   collocation=args.collocation)
     stem = "locked" if knee is None else f"ka{knee.k_a:g}"
     pred.write_mot(out / f"{stem}_kinematics.mot")
     pred.write_sto(out / f"{stem}_ground_reactions.sto")
