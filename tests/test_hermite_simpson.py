@@ -1,0 +1,44 @@
+"""Slow tier: a Hermite-Simpson prediction (coarse mesh, locked knee) against the trapezoidal one.
+
+The same physical checks as the trapezoidal tests (imported from test_predict), and what the
+scheme is for: the dynamics and contact forces also hold halfway between nodes, where the
+trapezoidal solution of the same problem is not held to them.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from kafo_tuner import predict
+from kafo_tuner.predict import CHECK_LIMITS
+from kafo_tuner.results_store import ResultStore, cached_predict
+from test_predict import (  # noqa: F401  (collected here with this module's fixtures)
+    test_converges_and_passes_independent_check,
+    test_cycle_is_periodic_with_stride_shift,
+    test_ground_reactions_zero_in_swing_and_carry_the_weight,
+    test_knee_follows_trajectory_in_swing_and_is_locked_in_stance,
+    test_measures_in_physiological_ranges,
+    test_motor_and_hip_bounds_hold,
+)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def pred(sci_subject):
+    return predict(sci_subject, mesh="coarse", collocation="hermite_simpson")
+
+
+def test_midpoints_are_collocation_points_and_pass_the_check(pred):
+    assert pred.extra["collocation"] == "hermite_simpson"
+    assert len(pred.extra["midpoints"]["q"]) == pred.q.shape[0] - 1
+    mid = pred.check["between_nodes"]
+    for name in ("pelvis_residual", "torque_mismatch_nm", "contact_mismatch_n"):
+        assert mid[name] <= CHECK_LIMITS[name], (name, mid[name])
+
+
+def test_trapezoidal_solution_drifts_between_nodes_where_hermite_simpson_does_not(pred, sci_subject, kafo_cache):
+    trapezoidal = cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))
+    assert trapezoidal.usable and trapezoidal.extra["collocation"] == "trapezoidal"
+    drift = trapezoidal.check["between_nodes"]["contact_mismatch_n"]
+    assert drift > CHECK_LIMITS["contact_mismatch_n"] >= pred.check["between_nodes"]["contact_mismatch_n"]
