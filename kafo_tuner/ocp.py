@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .contact import crutch_tip_force_function, foot_unit_force_function
+from .interpolation import hermite
 from .knee import DEFAULT_KNEE_CYCLE_S, KneeSetting, knee_for_side
 from .model import CrutchModel, point_wrench
 from .patterns import CONTACTS, CrutchPattern
@@ -359,16 +360,16 @@ MIDPOINT_FIELDS = ("q", "qd", "qdd", "tau", "jerk", "taud", "grf")
 COLLOCATION = ("trapezoidal", "hermite_simpson")
 
 
-def hermite_midpoints(guess: Guess, h: np.ndarray) -> dict[str, np.ndarray]:
+def hermite_midpoints(guess: Guess, t_nodes: np.ndarray) -> dict[str, np.ndarray]:
     """Midpoint states on the cubic Hermite through each state and its rate; controls averaged."""
-    def mid(x, rate):
-        return 0.5 * (x[:-1] + x[1:]) + (h[:, None] / 8.0) * (rate[:-1] - rate[1:])
-
-    def avg(u):
-        return 0.5 * (u[:-1] + u[1:])
-
-    return {"q": mid(guess.q, guess.qd), "qd": mid(guess.qd, guess.qdd), "qdd": mid(guess.qdd, guess.jerk),
-            "tau": mid(guess.tau, guess.taud), "jerk": avg(guess.jerk), "taud": avg(guess.taud), "grf": avg(guess.grf)}
+    t = np.asarray(t_nodes, float)
+    t_mid = 0.5 * (t[:-1] + t[1:])
+    states = {"q": (guess.q, guess.qd), "qd": (guess.qd, guess.qdd), "qdd": (guess.qdd, guess.jerk),
+              "tau": (guess.tau, guess.taud)}
+    mid = {name: hermite(t, x, rate, t_mid) for name, (x, rate) in states.items()}
+    mid.update({name: 0.5 * (u[:-1] + u[1:]) for name, u in (("jerk", guess.jerk), ("taud", guess.taud),
+                                                             ("grf", guess.grf))})
+    return mid
 
 
 @dataclass
@@ -712,7 +713,7 @@ class CrutchOCP:
         if self.hs:
             mid = guess.mid
             if mid is None or mid["q"].shape[0] != self.N:
-                mid = hermite_midpoints(guess, np.diff(self.spec.mesh.node_times(guess.durations)))
+                mid = hermite_midpoints(guess, self.spec.mesh.node_times(guess.durations))
             mats = self._free_columns(mid)
             parts += [(mats[n].T / self.var_scale[n][:, None]).ravel(order="F") for n, _ in self.layout]
         parts.append(np.asarray(guess.durations, float))

@@ -17,7 +17,7 @@ from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_sid
 from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
-                  build_mesh, default_bounds)
+                  build_mesh, default_bounds, hermite_midpoints)
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
@@ -269,11 +269,6 @@ def _point_errors(model: CrutchModel, data, q: np.ndarray, qd: np.ndarray, qdd: 
     return err, demanded
 
 
-def _midpoints(x: np.ndarray, rate: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Value at each interval's midpoint of the cubic Hermite through ``x`` and its ``rate`` at the nodes."""
-    return 0.5 * (x[:-1] + x[1:]) + (h[:, None] / 8.0) * (rate[:-1] - rate[1:])
-
-
 def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray,
                         stance: Mapping[str, np.ndarray]) -> dict[str, float]:
     """The same errors at every interval midpoint; stance is the interval's.
@@ -284,14 +279,10 @@ def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray,
     (``sol.mid``, collocation points of their own), and those are checked.
     """
     data = model.pin.createData()
-    h = np.diff(time)
-    if sol.mid is not None:
-        q, qd, qdd, tau, grf = (sol.mid[k] for k in ("q", "qd", "qdd", "tau", "grf"))
-    else:
-        q, qd, qdd = _midpoints(sol.q, sol.qd, h), _midpoints(sol.qd, sol.qdd, h), _midpoints(sol.qdd, sol.jerk, h)
-        tau, grf = _midpoints(sol.tau, sol.taud, h), 0.5 * (sol.grf[:-1] + sol.grf[1:])
+    mid = sol.mid if sol.mid is not None else hermite_midpoints(sol, time)
+    q, qd, qdd, tau, grf = (mid[k] for k in ("q", "qd", "qdd", "tau", "grf"))
     worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0}
-    for k in range(len(h)):
+    for k in range(len(time) - 1):
         err, _ = _point_errors(model, data, q[k], qd[k], qdd[k], tau[k], grf[k], {c: stance[c][k] for c in CONTACTS})
         for name in worst:
             worst[name] = max(worst[name], err[name])

@@ -4,24 +4,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from kafo_tuner.ocp import N_GRF, Guess
+from kafo_tuner.ocp import N_GRF, Guess, hermite_midpoints
 from kafo_tuner.patterns import CONTACTS
-from kafo_tuner.predict import _midpoints, between_node_errors
+from kafo_tuner.predict import between_node_errors
 
 G = 9.81
 
 
-def test_midpoints_exact_for_a_cubic_and_off_by_h4_over_16_for_a_quartic():
+def test_midpoints_exact_for_a_cubic_and_off_by_h4_over_16_for_a_quartic(sci_model):
+    """The collocated curve at a midpoint: exact when q is a cubic in time, h^4 / 16 low when q = t^4."""
     t = np.array([0.0, 0.3, 0.7])
-    h = np.diff(t)
-    mid = t[:-1] + h / 2
-    cubic, dcubic = 2 * t**3 - t**2 + 3, 6 * t**2 - 2 * t
-    np.testing.assert_allclose(_midpoints(cubic[:, None], dcubic[:, None], h)[:, 0], 2 * mid**3 - mid**2 + 3,
-                               atol=1e-14)
-    # t^4 on [a, a + h]: the cubic Hermite midpoint misses the function by h^4 / 16
-    quartic, dquartic = t**4, 4 * t**3
-    np.testing.assert_allclose(_midpoints(quartic[:, None], dquartic[:, None], h)[:, 0], mid**4 - h**4 / 16,
-                               atol=1e-14)
+    h, mid = np.diff(t), 0.5 * (t[:-1] + t[1:])
+    cubic = _airborne(sci_model, t, 2 * t**3 - t**2 + 3, 6 * t**2 - 2 * t, 12 * t - 2, np.full(3, 12.0))
+    ty = sci_model.coordinate_index("pelvis_ty")
+    np.testing.assert_allclose(hermite_midpoints(cubic, t)["q"][:, ty], 2 * mid**3 - mid**2 + 3, atol=1e-14)
+    quartic = _airborne(sci_model, t, t**4, 4 * t**3, 12 * t**2, 24 * t)
+    np.testing.assert_allclose(hermite_midpoints(quartic, t)["q"][:, ty], mid**4 - h**4 / 16, atol=1e-14)
 
 
 def _airborne(model, time, pelvis_ty, pelvis_ty_d, pelvis_ty_dd, pelvis_ty_ddd) -> Guess:
