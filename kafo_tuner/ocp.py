@@ -356,7 +356,6 @@ class Guess:
     mid: dict[str, np.ndarray] | None = None  # Hermite-Simpson midpoints, N rows: same keys as the nodes
 
 
-MIDPOINT_FIELDS = ("q", "qd", "qdd", "tau", "jerk", "taud", "grf")
 COLLOCATION = ("trapezoidal", "hermite_simpson")
 
 
