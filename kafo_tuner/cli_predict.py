@@ -20,8 +20,9 @@ def register(sub) -> None:
     k.add_argument("--tc", type=float, default=None, help="flexion-extension duration, s")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern name")
     p.add_argument("--mesh", default="default", choices=("coarse", "default", "fine"), help="collocation mesh")
-    p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson"),
-                   help="collocation scheme (hermite_simpson: each interval's midpoint too; about 2x the time)")
+    p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
+                   help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
+                        "constant_rates: jerk and torque rate held over each interval)")
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 

@@ -356,11 +356,15 @@ class Guess:
     mid: dict[str, np.ndarray] | None = None  # Hermite-Simpson midpoints, N rows: same keys as the nodes
 
 
-COLLOCATION = ("trapezoidal", "hermite_simpson")
+COLLOCATION = ("trapezoidal", "hermite_simpson", "constant_rates")
 
 
-def hermite_midpoints(guess: Guess, t_nodes: np.ndarray) -> dict[str, np.ndarray]:
-    """Midpoint states on the cubic Hermite through each state and its rate; controls averaged."""
+def hermite_midpoints(guess: Guess, t_nodes: np.ndarray, constant_rates: bool = False) -> dict[str, np.ndarray]:
+    """Midpoint states on the cubic Hermite through each state and its rate; controls averaged.
+
+    With ``constant_rates`` (jerk and torque rate held over each interval) q-ddot and tau are linear
+    in an interval and the rates at its start hold throughout.
+    """
     t = np.asarray(t_nodes, float)
     t_mid = 0.5 * (t[:-1] + t[1:])
     states = {"q": (guess.q, guess.qd), "qd": (guess.qd, guess.qdd), "qdd": (guess.qdd, guess.jerk),
@@ -368,6 +372,9 @@ def hermite_midpoints(guess: Guess, t_nodes: np.ndarray) -> dict[str, np.ndarray
     mid = {name: hermite(t, x, rate, t_mid) for name, (x, rate) in states.items()}
     mid.update({name: 0.5 * (u[:-1] + u[1:]) for name, u in (("jerk", guess.jerk), ("taud", guess.taud),
                                                              ("grf", guess.grf))})
+    if constant_rates:
+        mid.update(qdd=0.5 * (guess.qdd[:-1] + guess.qdd[1:]), tau=0.5 * (guess.tau[:-1] + guess.tau[1:]),
+                   jerk=guess.jerk[:-1], taud=guess.taud[:-1])
     return mid
 
 
@@ -384,7 +391,7 @@ class ProblemSpec:
     q_track: np.ndarray | None = None     # (N+1, 31) tracking targets
     tau_track: np.ndarray | None = None   # (N+1, 25)
     track_weights: np.ndarray | None = None  # (31,) for track_all
-    collocation: str = "trapezoidal"      # or "hermite_simpson"
+    collocation: str = "trapezoidal"      # or "hermite_simpson", "constant_rates"
 
 
 class CrutchOCP:
@@ -402,6 +409,8 @@ class CrutchOCP:
         self.scales = default_scales(model)
         self.N = spec.mesh.n_intervals
         self.hs = spec.collocation == "hermite_simpson"
+        # jerk and torque rate held over each interval, the chain q <- qd <- qdd <- jerk integrated exactly
+        self.constant_rates = spec.collocation == "constant_rates"
         self.free = np.array([i for i, c in enumerate(model.coordinates) if c not in KNEES])
         self.knee_cols = np.array([model.coordinates.index(k) for k in KNEES])
         self.knees = prescribed_knees(spec.mesh, spec.knee)
@@ -463,7 +472,16 @@ class CrutchOCP:
         seg_of = self.spec.mesh.segment_of_interval
         h = ca.vertcat(*[dur[seg_of[k]] / self.spec.mesh.segments[seg_of[k]].n for k in range(N)]).T  # 1 x N
         self.h = h
-        for state, rate in (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud")):
+        if self.constant_rates:  # Taylor polynomials, exact for a jerk constant over the interval
+            J, H = phys["jerk"][:, :N], ca.repmat(h, nf, 1)
+            q, qd, qdd = phys["q"], phys["qd"], phys["qdd"]
+            for name, X, expected in (("q", q, q[:, :N] + H * qd[:, :N] + H**2 / 2 * qdd[:, :N] + H**3 / 6 * J),
+                                      ("qd", qd, qd[:, :N] + H * qdd[:, :N] + H**2 / 2 * J),
+                                      ("qdd", qdd, qdd[:, :N] + H * J)):
+                add(ca.diag(ca.DM(1.0 / sc[name])) @ (X[:, 1:] - expected), 0.0, 0.0)
+            T_ = phys["tau"]
+            add((T_[:, 1:] - T_[:, :N] - ca.repmat(h, 25, 1) * phys["taud"][:, :N]) / S.tau, 0.0, 0.0)
+        for state, rate in () if self.constant_rates else (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud")):
             X, Xd = phys[state], phys[rate]
             H = ca.repmat(h, X.shape[0], 1)
             inv = ca.diag(ca.DM(1.0 / sc[state]))
@@ -598,7 +616,9 @@ class CrutchOCP:
             if weight == 0:
                 continue
             vals, norm = self._term(term, nodes)
-            if mid_costs is None:
+            if self.constant_rates and term in ("jerk", "torque_change"):  # one value per interval
+                parts[term] = ca.mtimes(h, vals.T) / norm
+            elif mid_costs is None:
                 parts[term] = ca.mtimes(w_node, vals.T) / norm
             else:  # Simpson: a node carries h/6 of each interval it bounds (a third of its trapezoid weight)
                 mid_vals, _ = self._term(term, mids)

@@ -55,7 +55,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
 
     The result carries ``converged``, ``status`` and the independent ``check``; a setting the
     motor or the hips cannot produce ends with ``infeasible_reason`` set. ``collocation`` is
-    ``"trapezoidal"`` or ``"hermite_simpson"`` (each interval's midpoint a collocation point too).
+    ``"trapezoidal"``, ``"hermite_simpson"`` (each interval's midpoint a collocation point too) or
+    ``"constant_rates"`` (jerk and torque rate held over each interval, the states integrated exactly).
     """
     device = device or Device()
     pat = load_pattern(pattern)
@@ -269,8 +270,8 @@ def _point_errors(model: CrutchModel, data, q: np.ndarray, qd: np.ndarray, qdd: 
     return err, demanded
 
 
-def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray,
-                        stance: Mapping[str, np.ndarray]) -> dict[str, float]:
+def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray, stance: Mapping[str, np.ndarray],
+                        constant_rates: bool = False) -> dict[str, float]:
     """The same errors at every interval midpoint; stance is the interval's.
 
     Trapezoidal collocation imposes nothing there, so this estimates its discretisation error: q,
@@ -279,7 +280,7 @@ def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray,
     (``sol.mid``, collocation points of their own), and those are checked.
     """
     data = model.pin.createData()
-    mid = sol.mid if sol.mid is not None else hermite_midpoints(sol, time)
+    mid = sol.mid if sol.mid is not None else hermite_midpoints(sol, time, constant_rates)
     q, qd, qdd, tau, grf = (mid[k] for k in ("q", "qd", "qdd", "tau", "grf"))
     worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0}
     for k in range(len(time) - 1):
@@ -318,7 +319,7 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
     result = {k: round(v, 9) for k, v in worst.items()}
     result["limits"] = dict(CHECK_LIMITS)
     result["torque_demand_nm"] = {k: round(v, 3) for k, v in demand.items()}
-    result["between_nodes"] = between_node_errors(model, sol, time, stance)
+    result["between_nodes"] = between_node_errors(model, sol, time, stance, ocp.constant_rates)
     checked = [worst] + ([result["between_nodes"]] if sol.mid is not None else [])
     result["passed"] = all(w[k] <= CHECK_LIMITS[k] for w in checked for k in CHECK_LIMITS if k in w)
     return result

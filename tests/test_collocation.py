@@ -38,7 +38,7 @@ def problems(sci_model):
     bounds = default_bounds(sci_model, 34.0)
     bounds.q_lower[:], bounds.q_upper[:] = -50.0, 50.0  # no clipping of the test curve by joint ranges
     make = {name: CrutchOCP(sci_model, ProblemSpec(mesh, None, bounds, 0.1, 0.5, collocation=name))
-            for name in ("trapezoidal", "hermite_simpson")}
+            for name in ("trapezoidal", "hermite_simpson", "constant_rates")}
     return make
 
 
@@ -51,8 +51,10 @@ def _defects(ocp: CrutchOCP, guess: Guess) -> np.ndarray:
     return g[:n_rows]
 
 
-def test_hermite_simpson_is_exact_on_cubic_states(problems):
-    ocp = problems["hermite_simpson"]
+@pytest.mark.parametrize("scheme", ["hermite_simpson", "constant_rates"])
+def test_exact_on_cubic_states(problems, scheme):
+    """Hermite-Simpson and the constant-rate scheme integrate cubic states (constant jerk) exactly."""
+    ocp = problems[scheme]
     durations = np.array([s.duration_guess for s in ocp.spec.mesh.segments])
     guess, _ = _polynomial_guess(ocp, durations)
     np.testing.assert_allclose(_defects(ocp, guess), 0.0, atol=1e-10)
