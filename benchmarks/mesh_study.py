@@ -44,7 +44,7 @@ def _change(a: float, b: float) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--collocation", default="trapezoidal", choices=["trapezoidal", "hermite_simpson"])
+    ap.add_argument("--collocation", default="trapezoidal", choices=["trapezoidal", "hermite_simpson", "constant_rates"])
     args = ap.parse_args()
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     trapezoidal = args.collocation == "trapezoidal"
