@@ -481,7 +481,8 @@ class CrutchOCP:
                 add(ca.diag(ca.DM(1.0 / sc[name])) @ (X[:, 1:] - expected), 0.0, 0.0)
             T_ = phys["tau"]
             add((T_[:, 1:] - T_[:, :N] - ca.repmat(h, 25, 1) * phys["taud"][:, :N]) / S.tau, 0.0, 0.0)
-        for state, rate in () if self.constant_rates else (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud")):
+        chain = (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud"))
+        for state, rate in () if self.constant_rates else chain:  # trapezoidal or Hermite-Simpson
             X, Xd = phys[state], phys[rate]
             H = ca.repmat(h, X.shape[0], 1)
             inv = ca.diag(ca.DM(1.0 / sc[state]))
