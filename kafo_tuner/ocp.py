@@ -378,6 +378,28 @@ def hermite_midpoints(guess: Guess, t_nodes: np.ndarray, constant_rates: bool = 
     return mid
 
 
+def rates_from_states(guess: Guess, t_nodes: np.ndarray) -> Guess:
+    """The same nodes with jerk and torque rate made constant-rate consistent: each interval's
+    q-ddot and tau change divided by its length (a guess from another scheme rings node to node)."""
+    h = np.diff(np.asarray(t_nodes, float))[:, None]
+    jerk, taud = np.diff(guess.qdd, axis=0) / h, np.diff(guess.tau, axis=0) / h
+    return replace(guess, jerk=np.vstack([jerk, jerk[:1]]), taud=np.vstack([taud, taud[:1]]), mid=None)
+
+
+def constant_rate_samples(guess: Guess, t_nodes: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
+    """States and rates at times ``t`` on a constant-rate solution: each interval's Taylor polynomial
+    from its first node (exact), ground reactions linear."""
+    t_nodes = np.asarray(t_nodes, float)
+    eps = 1e-9 * (t_nodes[-1] - t_nodes[0])  # a time on a node (to rounding) starts that node's interval
+    k = np.clip(np.searchsorted(t_nodes, np.asarray(t, float) + eps, side="right") - 1, 0, len(t_nodes) - 2)
+    s = (np.asarray(t, float) - t_nodes[k])[:, None]
+    q, qd, qdd, j = guess.q[k], guess.qd[k], guess.qdd[k], guess.jerk[k]
+    w = s / (t_nodes[k + 1] - t_nodes[k])[:, None]
+    return {"q": q + s * qd + s**2 / 2 * qdd + s**3 / 6 * j, "qd": qd + s * qdd + s**2 / 2 * j, "qdd": qdd + s * j,
+            "jerk": j, "tau": guess.tau[k] + s * guess.taud[k], "taud": guess.taud[k],
+            "grf": (1 - w) * guess.grf[k] + w * guess.grf[k + 1]}
+
+
 @dataclass
 class ProblemSpec:
     """Everything that defines one problem besides the model: mesh, knee, bounds, targets, cost."""

@@ -17,7 +17,7 @@ from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_sid
 from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
-                  build_mesh, default_bounds, hermite_midpoints)
+                  build_mesh, default_bounds, hermite_midpoints, rates_from_states)
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
@@ -70,19 +70,22 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     bounds = default_bounds(model, device.knee_motor_peak_torque_nm, limits)
     spec = ProblemSpec(problem_mesh, knee, bounds, targets.speed_m_s, targets.stride_m,
                        cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None, collocation=collocation)
-    ref_on_mesh = resample(ref.guess, ref_mesh, build_mesh(pat, ref.cycle_s, None, mesh))
+    locked_mesh = build_mesh(pat, ref.cycle_s, None, mesh)
+    ref_on_mesh = resample(ref.guess, ref_mesh, locked_mesh)
+    if collocation == "constant_rates":  # the reference was solved with trapezoidal rates
+        ref_on_mesh = rates_from_states(ref_on_mesh, locked_mesh.node_times(ref_on_mesh.durations))
     if {"track_all", "track_upper_limbs", "track_torques"} & set(spec.cost):
         spec.q_track, spec.tau_track = ref_on_mesh.q, ref_on_mesh.tau
     ocp = CrutchOCP(model, spec, nodes)
 
     # term scales from the reference (locked knee, same mesh), so every setting has the same objective
-    locked_spec = ProblemSpec(build_mesh(pat, ref.cycle_s, None, mesh), None, bounds, targets.speed_m_s,
+    locked_spec = ProblemSpec(locked_mesh, None, bounds, targets.speed_m_s,
                               targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track,
                               collocation=collocation)
     locked = ocp if is_locked_setting(knee) else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
-    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, ref.cycle_s)
+    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, ref.cycle_s, collocation)
     x0 = ocp.pack(start)
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
         f"knee {describe_setting(knee)}")
@@ -123,9 +126,10 @@ def _guess_of(pred: Prediction) -> Guess:
 
 
 def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh,
-                   cycle_s: float) -> Guess:
+                   cycle_s: float, collocation: str = "trapezoidal") -> Guess:
     """The reference on this mesh, or a previous prediction's nodes, interpolated segment by segment
-    when its mesh is laid out otherwise (another mesh, or a swing split differently by another t_c)."""
+    when its mesh is laid out otherwise (another mesh, or a swing split differently by another t_c).
+    For ``constant_rates`` a start from another scheme gets its rates from its node differences."""
     source = None
     if warm_start is not None and warm_start.mesh in MESH_SIZES:
         source = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
@@ -136,7 +140,10 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
     elif [s.n for s in source.segments] == [s.n for s in problem_mesh.segments]:
         g = _guess_of(warm_start)
     else:
-        g = resample(_guess_of(warm_start), source, problem_mesh)
+        g = resample(_guess_of(warm_start), source, problem_mesh,
+                     constant_rates=collocation == warm_start.extra.get("collocation") == "constant_rates")
+    if collocation == "constant_rates" and source is not None and warm_start.extra.get("collocation") != collocation:
+        g = rates_from_states(g, problem_mesh.node_times(g.durations))
     # durations: keep the guess, but the knee-cycle segments take t_c exactly
     d = np.asarray(g.durations, float).copy()
     for i, seg in enumerate(problem_mesh.segments):

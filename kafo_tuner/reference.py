@@ -20,7 +20,8 @@ import numpy as np
 from .data import models_dir
 from .interpolation import hermite
 from .model import CrutchModel
-from .ocp import FORMULATION_VERSION, HIPS, MESH_SIZES, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh, default_bounds
+from .ocp import (FORMULATION_VERSION, HIPS, MESH_SIZES, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh,
+                  constant_rate_samples, default_bounds)
 from .patterns import CrutchPattern
 from .solve import solve_ocp
 from .template import balanced_guess, gait_targets, inverse_kinematics
@@ -148,16 +149,25 @@ def get_reference(model: CrutchModel, pattern: CrutchPattern, log: Callable[[str
     return ref
 
 
-def resample(guess: Guess, source: Mesh, target: Mesh) -> Guess:
+def resample(guess: Guess, source: Mesh, target: Mesh, constant_rates: bool = False) -> Guess:
     """Interpolate a trajectory segment by segment onto another mesh of the same pattern.
 
     States follow the collocation's own curves: q by its Hermite cubic through q and q-dot, q-dot
     through q-dot and q-ddot, q-ddot through q-ddot and jerk, tau through tau and its rate; the
     controls (jerk, tau rate, ground reactions) are interpolated linearly. Segment durations are kept.
+    A ``constant_rates`` solution is piecewise polynomial, and is sampled exactly instead: refined, it
+    is the same trajectory, so the finer problem starts where the coarser one ended.
     """
     if len(source.segments) != len(target.segments):
         raise ValueError("meshes of different patterns cannot be resampled onto each other")
     durations = np.asarray(guess.durations, float)
+    if constant_rates:  # a constant-rate solution is piecewise polynomial: sample it exactly
+        t_src, t_dst = source.node_times(durations), target.node_times(durations)
+        at = constant_rate_samples(guess, t_src, t_dst[:-1])
+        last = {n: getattr(guess, n)[-1:] for n in at}
+        rows = {n: np.vstack([at[n], last[n]]) for n in at}
+        return Guess(rows["q"], rows["qd"], rows["qdd"], rows["tau"], rows["grf"], rows["jerk"], rows["taud"],
+                     durations.copy(), guess.stride_m)
 
     def along(m: np.ndarray, rate: np.ndarray | None = None) -> np.ndarray:
         rows, k0 = [], 0

@@ -12,7 +12,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from kafo_tuner.ocp import CrutchOCP, Guess, N_GRF, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.ocp import CrutchOCP, Guess, N_GRF, ProblemSpec, build_mesh, default_bounds, rates_from_states
+from kafo_tuner.reference import resample
 from kafo_tuner.patterns import load_pattern
 
 PATTERN = load_pattern("four_point_alternating")
@@ -83,3 +84,62 @@ def test_midpoints_of_a_hermite_simpson_guess_come_back_unchanged(problems):
     exact = np.outer(mid_t**3, c)
     exact[:, ocp.knee_cols] = 0.0
     np.testing.assert_allclose(back.mid["q"], exact, atol=1e-12)
+
+
+def _piecewise_constant_rate_guess(mesh, rng: np.random.Generator) -> tuple[Guess, np.ndarray]:
+    """A trajectory that the constant-rate scheme integrates exactly: random jerk and torque rate held
+    over each interval, states carried from node to node by their Taylor polynomials."""
+    durations = np.array([s.duration_guess for s in mesh.segments])
+    t = mesh.node_times(durations)
+    n = len(t)
+    jerk, taud = rng.normal(0, 20.0, (n, 31)), rng.normal(0, 50.0, (n, 25))
+    q, qd, qdd, tau = (np.zeros((n, 31)), np.zeros((n, 31)), np.zeros((n, 31)), np.zeros((n, 25)))
+    qd[0], qdd[0], tau[0] = rng.normal(0, 0.5, 31), rng.normal(0, 2.0, 31), rng.normal(0, 10.0, 25)
+    for k, h in enumerate(np.diff(t)):
+        q[k + 1] = q[k] + h * qd[k] + h**2 / 2 * qdd[k] + h**3 / 6 * jerk[k]
+        qd[k + 1] = qd[k] + h * qdd[k] + h**2 / 2 * jerk[k]
+        qdd[k + 1] = qdd[k] + h * jerk[k]
+        tau[k + 1] = tau[k] + h * taud[k]
+    grf = rng.normal(0, 100.0, (n, N_GRF))
+    return Guess(q, qd, qdd, tau, grf, jerk, taud, durations, 0.5), t
+
+
+def _taylor_residuals(g: Guess, t: np.ndarray) -> float:
+    """Largest mismatch of the constant-rate chain between consecutive nodes (0 on an exact trajectory)."""
+    h = np.diff(t)[:, None]
+    j = g.jerk[:-1]
+    parts = [g.q[1:] - (g.q[:-1] + h * g.qd[:-1] + h**2 / 2 * g.qdd[:-1] + h**3 / 6 * j),
+             g.qd[1:] - (g.qd[:-1] + h * g.qdd[:-1] + h**2 / 2 * j), g.qdd[1:] - (g.qdd[:-1] + h * j),
+             g.tau[1:] - (g.tau[:-1] + h * g.taud[:-1])]
+    return max(float(np.abs(p).max()) for p in parts)
+
+
+def test_a_constant_rate_solution_resampled_onto_the_halved_mesh_is_the_same_trajectory():
+    """Refining a constant-rate solution loses nothing: the halved mesh gets the same piecewise
+    polynomials (chain exact between its nodes, every old node kept, each old interval's rates twice)."""
+    coarse, fine = build_mesh(PATTERN, 4.3, None, "default"), build_mesh(PATTERN, 4.3, None, "fine")
+    guess, t = _piecewise_constant_rate_guess(coarse, np.random.default_rng(3))
+    assert _taylor_residuals(guess, t) < 1e-9
+    out = resample(guess, coarse, fine, constant_rates=True)
+    t_fine = fine.node_times(guess.durations)
+    assert _taylor_residuals(out, t_fine) < 1e-9
+    for name in ("q", "qd", "qdd", "tau", "grf"):
+        np.testing.assert_allclose(getattr(out, name)[::2], getattr(guess, name), atol=1e-12)
+    np.testing.assert_array_equal(out.jerk[:-1:2], guess.jerk[:-1])
+    np.testing.assert_array_equal(out.jerk[1::2], guess.jerk[:-1])
+    # the scheme's own curves through the Hermite resampling of other schemes do not keep it exact
+    assert _taylor_residuals(resample(guess, coarse, fine), t_fine) > 1e-3
+
+
+def test_rates_from_states_make_a_guess_of_another_scheme_consistent():
+    """Jerk and torque rate from the node differences of q-ddot and tau close those two links exactly."""
+    mesh = build_mesh(PATTERN, 4.3, None, "default")
+    guess, t = _piecewise_constant_rate_guess(mesh, np.random.default_rng(5))
+    ringing = Guess(guess.q, guess.qd, guess.qdd, guess.tau, guess.grf, guess.jerk * (-1.0) ** np.arange(len(t))[:, None],
+                    guess.taud + 7.0, guess.durations, guess.stride_m)
+    fixed = rates_from_states(ringing, t)
+    h = np.diff(t)[:, None]
+    np.testing.assert_allclose(fixed.qdd[1:], fixed.qdd[:-1] + h * fixed.jerk[:-1], atol=1e-9)
+    np.testing.assert_allclose(fixed.tau[1:], fixed.tau[:-1] + h * fixed.taud[:-1], atol=1e-9)
+    np.testing.assert_allclose(fixed.jerk[:-1], guess.jerk[:-1], atol=1e-8)  # the true rates come back
+    np.testing.assert_allclose(fixed.taud[:-1], guess.taud[:-1], atol=1e-8)
