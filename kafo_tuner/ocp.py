@@ -471,7 +471,7 @@ class CrutchOCP:
 
         # prescribed knee q, qd, qdd are NLP parameters, so one solver serves every knee setting
         self.p_knee = ca.MX.sym("knee", 6, N + 1)  # rows: (q, qd, qdd) x (right, left)
-        self.p_knee_mid = ca.MX.sym("knee_mid", 6, N if self.hs else 0)
+        self.p_knee_mid = ca.MX.sym("knee_mid", 6, N if self.hs or self.constant_rates else 0)
 
         def full(values: dict, name: str, row: int, known_all: ca.MX) -> ca.MX:
             known = known_all[2 * row:2 * row + 2, :]
@@ -534,6 +534,8 @@ class CrutchOCP:
             mid_out = nodes(Qm, QDm, QDDm, mphys["tau"], mphys["grf"])
             self._point_constraints(mid_out, stance, add)
             mid_costs = mid_out[9]
+        if self.constant_rates:
+            self._midpoint_contact(phys, h, full, nodes, stance, add)
 
         # no sliding: in each stance, the foot midpoint / crutch tip stays where it touched down
         for row, c in enumerate(CONTACTS):
@@ -572,13 +574,32 @@ class CrutchOCP:
         self.f, self.cost_parts = self._cost(costs, h, mid_costs)
         self._variable_bounds()
 
-    def _point_constraints(self, out, stance: Mapping[str, np.ndarray], add) -> None:
+    def _midpoint_contact(self, phys: dict, h: ca.MX, full, nodes: ca.Function, stance, add) -> None:
+        """Constant rates: contact, swing-height and slip constraints also at every interval's midpoint.
+
+        The states there are exact (each interval's Taylor polynomial), the ground reactions linear. The
+        stiff contact models are what drifts most between nodes once the dynamics are integrated exactly
+        (88-141 N on the default mesh, against 2 N at the nodes); the dynamics stay node-wise.
+        """
+        N, nf = self.N, len(self.free)
+        Hh = 0.5 * ca.repmat(h, nf, 1)
+        J, q, qd, qdd = (phys[n][:, :N] for n in ("jerk", "q", "qd", "qdd"))
+        half = {"q": q + Hh * qd + Hh**2 / 2 * qdd + Hh**3 / 6 * J, "qd": qd + Hh * qdd + Hh**2 / 2 * J,
+                "qdd": qdd + Hh * J}
+        Qm, QDm, QDDm = (full(half, n, r, self.p_knee_mid) for r, n in enumerate(("q", "qd", "qdd")))
+        tau = phys["tau"][:, :N] + 0.5 * ca.repmat(h, 25, 1) * phys["taud"][:, :N]
+        grf = 0.5 * (phys["grf"][:, :N] + phys["grf"][:, 1:])
+        self.mid_out = nodes(Qm, QDm, QDDm, tau, grf)
+        self._point_constraints(self.mid_out, stance, add, dynamics=False)
+
+    def _point_constraints(self, out, stance: Mapping[str, np.ndarray], add, dynamics: bool = True) -> None:
         """Dynamics, contact and swing constraints at N collocation points (nodes, or midpoints) of known stance."""
         (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, _lateral, _forward, _costs) = out
         b, S = self.spec.bounds, self.scales
-        add(pelvis_res[0:3, :], -b.residual_n, b.residual_n)
-        add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm)
-        add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
+        if dynamics:
+            add(pelvis_res[0:3, :], -b.residual_n, b.residual_n)
+            add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm)
+            add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
         tol_f = b.contact_tolerance_n
         heights = {"foot_r": h_r, "foot_l": h_l, "crutch_r": tip_h[0, :], "crutch_l": tip_h[1, :]}
         slip_rows = {"foot_r": slice(0, 2), "foot_l": slice(2, 4), "crutch_r": slice(4, 6), "crutch_l": slice(6, 8)}
@@ -687,7 +708,7 @@ class CrutchOCP:
         """Numeric parameter vector for this problem (same order as ``p``)."""
         N = self.N
         knee = np.vstack([self.knees[k][row] for row in range(3) for k in KNEES])
-        knee_mid = np.vstack([self.knees_mid[k][row] for row in range(3) for k in KNEES]) if self.hs else np.zeros((6, 0))
+        knee_mid = np.vstack([self.knees_mid[k][row] for row in range(3) for k in KNEES]) if self.hs or self.constant_rates else np.zeros((6, 0))
         qt = self.spec.q_track.T if self.spec.q_track is not None else np.zeros((31, N + 1))
         tt = self.spec.tau_track.T if self.spec.tau_track is not None else np.zeros((25, N + 1))
         w = [self.spec.cost[t] for t in self.term_names]

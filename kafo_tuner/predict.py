@@ -28,6 +28,10 @@ from .template import gait_targets
 CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mismatch_n": 2.5, "knee_error_rad": 1e-6,
                 "swing_contact_force_n": 5.0}
 
+# IPOPT start for a constant-rate solution refined onto another mesh. Measured (SCI subject, default to
+# fine mesh): locked knee 101-302 iterations where the standard start wandered past 250 to 5x the objective
+REFINE_START = {"ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6}
+
 _NODE_CACHE: dict[str, NodeFunctions] = {}
 
 
@@ -56,9 +60,20 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     The result carries ``converged``, ``status`` and the independent ``check``; a setting the
     motor or the hips cannot produce ends with ``infeasible_reason`` set. ``collocation`` is
     ``"trapezoidal"``, ``"hermite_simpson"`` (each interval's midpoint a collocation point too) or
-    ``"constant_rates"`` (jerk and torque rate held over each interval, the states integrated exactly).
+    ``"constant_rates"`` (jerk and torque rate held over each interval, the states integrated exactly,
+    contact also held halfway through each interval; solved from a trapezoidal solution first unless
+    ``warm_start`` is a constant-rate one).
     """
     device = device or Device()
+    if collocation == "constant_rates" and (warm_start is None or warm_start.extra.get("collocation") != collocation):
+        # the midpoint contact constraints from a start of nodes only made IPOPT diverge (locked knee from the
+        # reference, default mesh); from a trapezoidal solution of the same problem it converges
+        log("predict: constant rates, stage 1: a trapezoidal solution to start from")
+        warm_start = predict(subject, device, knee, pattern, warm_start, mesh, progress, cost, reference, log,
+                             ipopt_options, "trapezoidal")
+        staged = warm_start
+    else:
+        staged = None
     pat = load_pattern(pattern)
     model = build_model(subject, device)
     nodes = _nodes_for(model)
@@ -92,11 +107,21 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     lam_g0, lam_x0 = _warm_multipliers(warm_start, ocp, mesh, collocation)
     if lam_g0 is not None:
         log("predict: warm start with the neighbouring solution's multipliers")
-    elif warm_start is not None and warm_start.mesh != mesh:  # IPOPT's standard start (a small barrier wandered off)
+    elif warm_start is not None and warm_start.mesh != mesh:
         log("predict: continuation from a solution on another mesh")
+        if collocation == warm_start.extra.get("collocation") == "constant_rates":
+            # the start is the same trajectory (exact resampling): a small barrier keeps IPOPT near it.
+            # Trapezoidal starts are interpolated, and there IPOPT's standard start did better.
+            ipopt_options = {**REFINE_START, **(ipopt_options or {})}
     out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
-    return _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
+    result = _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
+    if staged is not None:  # the work of both stages is the prediction's
+        result.extra["stages"] = [{"collocation": "trapezoidal", "converged": staged.converged,
+                                   "iterations": staged.iterations, "solve_time_s": staged.solve_time_s}]
+        result.iterations += staged.iterations
+        result.solve_time_s += staged.solve_time_s
+    return result
 
 
 def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP, mesh_name: str,

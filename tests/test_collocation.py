@@ -12,9 +12,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from kafo_tuner.ocp import CrutchOCP, Guess, N_GRF, ProblemSpec, build_mesh, default_bounds, rates_from_states
-from kafo_tuner.reference import resample
-from kafo_tuner.patterns import load_pattern
+from kafo_tuner.ocp import (GRF_SLICES, N_GRF, CrutchOCP, Guess, ProblemSpec, build_mesh, constant_rate_samples, default_bounds,
+                            rates_from_states)
+from kafo_tuner.patterns import CONTACTS, load_pattern
+from kafo_tuner.predict import _point_errors
+from kafo_tuner.reference import get_reference, resample
 
 PATTERN = load_pattern("four_point_alternating")
 
@@ -143,3 +145,27 @@ def test_rates_from_states_make_a_guess_of_another_scheme_consistent():
     np.testing.assert_allclose(fixed.tau[1:], fixed.tau[:-1] + h * fixed.taud[:-1], atol=1e-9)
     np.testing.assert_allclose(fixed.jerk[:-1], guess.jerk[:-1], atol=1e-8)  # the true rates come back
     np.testing.assert_allclose(fixed.taud[:-1], guess.taud[:-1], atol=1e-8)
+
+
+def test_constant_rate_midpoint_contact_rows_agree_with_the_independent_check(sci_model):
+    """The contact constraints the constant-rate scheme adds halfway through each interval read the
+    same states and forces as the independent check there (Pinocchio kinematics, numeric contact
+    models): the OCP's symbolic midpoint and the check's numeric one are the same point."""
+    ref = get_reference(sci_model, PATTERN)
+    mesh = build_mesh(PATTERN, ref.cycle_s, None, ref.mesh)
+    bounds = default_bounds(sci_model, 34.0)
+    ocp = CrutchOCP(sci_model, ProblemSpec(mesh, None, bounds, 0.1, 0.5, collocation="constant_rates"))
+    t = mesh.node_times(ref.guess.durations)
+    guess = rates_from_states(ref.guess, t)
+    x = ocp.pack(guess)
+    symbolic = np.array(ca.Function("mid_contact", [ocp.x, ocp.p], [ocp.mid_out[2]])(x, ocp.p_value()))
+    mid = constant_rate_samples(ocp.unpack(x), t, 0.5 * (t[:-1] + t[1:]))
+    data = sci_model.pin.createData()
+    worst = 0.0
+    for k in range(ocp.N):
+        on = {c: bool(mesh.node_stance(c)[k]) for c in CONTACTS}
+        err, _ = _point_errors(sci_model, data, mid["q"][k], mid["qd"][k], mid["qdd"][k], mid["tau"][k], mid["grf"][k], on)
+        rows = [np.abs(symbolic[GRF_SLICES[c], k]).max() for c in CONTACTS if on[c]]
+        np.testing.assert_allclose(max(rows, default=0.0), err["contact_mismatch_n"], rtol=1e-6, atol=1e-6)
+        worst = max(worst, err["contact_mismatch_n"])
+    assert worst > 1.0  # the reference was solved on nodes only: a real mismatch was compared, not zeros

@@ -1,0 +1,40 @@
+"""Slow tier: a constant-rate prediction (default mesh, locked knee) as a user runs it.
+
+It is solved in two stages (a trapezoidal solution, then the constant-rate problem from it), and
+the contact models hold halfway through every interval, where the independent check reads the
+exact states of the scheme.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from kafo_tuner import predict
+from kafo_tuner.predict import CHECK_LIMITS
+from test_predict import (  # noqa: F401  (collected here with this module's fixtures)
+    test_converges_and_passes_independent_check,
+    test_cycle_is_periodic_with_stride_shift,
+    test_ground_reactions_zero_in_swing_and_carry_the_weight,
+    test_knee_follows_trajectory_in_swing_and_is_locked_in_stance,
+    test_measures_in_physiological_ranges,
+    test_motor_and_hip_bounds_hold,
+)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def pred(sci_subject):
+    return predict(sci_subject, mesh="default", collocation="constant_rates")
+
+
+def test_solved_in_two_stages_and_reports_both(pred):
+    assert pred.extra["collocation"] == "constant_rates"
+    (stage,) = pred.extra["stages"]
+    assert stage["collocation"] == "trapezoidal" and stage["converged"]
+    assert pred.iterations > stage["iterations"] > 0
+
+
+def test_contact_holds_halfway_through_every_interval(pred):
+    """The midpoint contact constraints, read back by the independent (Pinocchio) check."""
+    assert pred.check["between_nodes"]["contact_mismatch_n"] <= CHECK_LIMITS["contact_mismatch_n"]
