@@ -22,7 +22,8 @@ def register(sub) -> None:
     p.add_argument("--mesh", default="default", choices=("coarse", "default", "fine"), help="collocation mesh")
     p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
-                        "constant_rates: jerk and torque rate held over each interval)")
+                        "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "
+                        "after a trapezoidal stage)")
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 
