@@ -708,7 +708,9 @@ class CrutchOCP:
         """Numeric parameter vector for this problem (same order as ``p``)."""
         N = self.N
         knee = np.vstack([self.knees[k][row] for row in range(3) for k in KNEES])
-        knee_mid = np.vstack([self.knees_mid[k][row] for row in range(3) for k in KNEES]) if self.hs or self.constant_rates else np.zeros((6, 0))
+        with_mid = self.hs or self.constant_rates
+        knee_mid = (np.vstack([self.knees_mid[k][row] for row in range(3) for k in KNEES]) if with_mid
+                    else np.zeros((6, 0)))
         qt = self.spec.q_track.T if self.spec.q_track is not None else np.zeros((31, N + 1))
         tt = self.spec.tau_track.T if self.spec.tau_track is not None else np.zeros((25, N + 1))
         w = [self.spec.cost[t] for t in self.term_names]
