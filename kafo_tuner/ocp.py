@@ -81,8 +81,9 @@ class Mesh:
         return np.array(t)
 
 
-MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4)}  # intervals per swing, per multiple support
-_HALVED = {"fine": "default"}  # this mesh is that mesh with every interval cut in two
+# intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
+MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8)}
+_HALVED = {"fine": "default", "very_fine": "fine"}  # this mesh is that mesh with every interval cut in two
 
 
 def _swing_split(n: int, knee_cycle_s: float, rest_max_s: float) -> tuple[int, int]:

@@ -1,4 +1,4 @@
-"""The collocation mesh: phase segments, the knee-cycle split of a leg swing, the halved fine mesh."""
+"""The collocation mesh: phase segments, the knee-cycle split of a leg swing, the halved finer meshes."""
 
 from __future__ import annotations
 
@@ -15,8 +15,9 @@ CYCLE_S = 4.3  # about the default SCI subject's reference cycle
 
 @pytest.mark.parametrize("knee", [None, KneeTrajectory(k_a=30), KneeTrajectory(k_a=40, t_c=0.5),
                                   PerLegKnee(right=KneeTrajectory(k_a=30), left=None)])
-def test_fine_mesh_halves_every_interval_of_the_default_mesh(knee):
-    default, fine = build_mesh(PATTERN, CYCLE_S, knee, "default"), build_mesh(PATTERN, CYCLE_S, knee, "fine")
+@pytest.mark.parametrize("coarser, finer", [("default", "fine"), ("fine", "very_fine")])
+def test_each_finer_mesh_halves_every_interval_of_the_one_before(knee, coarser, finer):
+    default, fine = build_mesh(PATTERN, CYCLE_S, knee, coarser), build_mesh(PATTERN, CYCLE_S, knee, finer)
     assert [2 * s.n for s in default.segments] == [s.n for s in fine.segments]
     assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in fine.segments]
     durations = [s.duration_guess for s in default.segments]
