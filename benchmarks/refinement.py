@@ -46,7 +46,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ka", type=float, default=30.0, help="maximum knee flexion, degrees (0 = locked knee)")
     ap.add_argument("--meshes", default="default,fine", help="comma-separated, each the previous one halved")
-    ap.add_argument("--collocation", default="trapezoidal", choices=["trapezoidal", "hermite_simpson", "constant_rates"])
+    ap.add_argument("--collocation", default="trapezoidal",
+                    choices=["trapezoidal", "hermite_simpson", "constant_rates"])
     ap.add_argument("--tol", type=float, default=None, help="IPOPT tol for every solve (default: the library's 1e-4)")
     ap.add_argument("--start", type=Path, default=None, help="stored prediction (JSON) on the first mesh to start from")
     ap.add_argument("--save-dir", type=Path, default=None, help="write each step's prediction there as JSON")
@@ -65,7 +66,8 @@ def main() -> None:
                     collocation=args.collocation, ipopt_options=opts)
         return p, time.perf_counter() - t0
 
-    print(f"k_a = {args.ka:g} deg, collocation {args.collocation}, meshes {' -> '.join(meshes)}, tol {args.tol or 1e-4:g}")
+    print(f"k_a = {args.ka:g} deg, collocation {args.collocation}, meshes {' -> '.join(meshes)}, "
+          f"tol {args.tol or 1e-4:g}")
     steps: list[tuple[str, Prediction]] = []
     if args.start is not None:
         first = Prediction.from_dict(json.loads(args.start.read_text()))
