@@ -8,8 +8,11 @@ time, objective, the independent check's largest errors halfway between nodes, a
 every clinical measure against the step before. ``--tol`` tightens IPOPT's tolerances (the default
 1e-4 leaves a few per cent on the hip ROM of a flexed-knee solution).
 
-Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--collocation constant_rates]
-     [--tol 1e-8] [--start solution.json] [--save-dir DIR]
+With ``--from-locked`` the locked knee is the one refined, and k_a is solved on every mesh from that
+mesh's locked knee (what a sweep does on that mesh); it also prints the sweep's score on each mesh.
+
+Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--from-locked]
+     [--collocation constant_rates] [--tol 1e-8] [--start solution.json] [--save-dir DIR]
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from mesh_study import _change, _flat, _progress
 from kafo_tuner import KneeTrajectory, Subject, predict
 from kafo_tuner.ocp import MESH_SIZES
 from kafo_tuner.prediction import Prediction
+from kafo_tuner.sweep import score_components
 
 
 def _options(tol: float | None) -> dict | None:
@@ -42,57 +46,10 @@ def _row(name: str, p: Prediction, wall_s: float) -> str:
             f"torque {between['torque_mismatch_nm']:.2f} N m, contact {between['contact_mismatch_n']:.1f} N")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--ka", type=float, default=30.0, help="maximum knee flexion, degrees (0 = locked knee)")
-    ap.add_argument("--meshes", default="default,fine", help="comma-separated, each the previous one halved")
-    ap.add_argument("--collocation", default="trapezoidal",
-                    choices=["trapezoidal", "hermite_simpson", "constant_rates"])
-    ap.add_argument("--tol", type=float, default=None, help="IPOPT tol for every solve (default: the library's 1e-4)")
-    ap.add_argument("--start", type=Path, default=None, help="stored prediction (JSON) on the first mesh to start from")
-    ap.add_argument("--save-dir", type=Path, default=None, help="write each step's prediction there as JSON")
-    args = ap.parse_args()
-    meshes = args.meshes.split(",")
-    unknown = [m for m in meshes if m not in MESH_SIZES]
-    if unknown:
-        ap.error(f"unknown mesh {unknown[0]!r}; choose from {', '.join(MESH_SIZES)}")
-    subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    knee = KneeTrajectory(k_a=args.ka) if args.ka else None
-    opts = _options(args.tol)
-
-    def solve(mesh: str, warm: Prediction | None, setting, name: str) -> tuple[Prediction, float]:
-        t0 = time.perf_counter()
-        p = predict(subject, knee=setting, mesh=mesh, warm_start=warm, progress=_progress(name),
-                    collocation=args.collocation, ipopt_options=opts)
-        return p, time.perf_counter() - t0
-
-    print(f"k_a = {args.ka:g} deg, collocation {args.collocation}, meshes {' -> '.join(meshes)}, "
-          f"tol {args.tol or 1e-4:g}")
-    steps: list[tuple[str, Prediction]] = []
-    if args.start is not None:
-        first = Prediction.from_dict(json.loads(args.start.read_text()))
-        if first.mesh != meshes[0]:
-            ap.error(f"--start is on mesh {first.mesh!r}, not {meshes[0]!r}")
-        steps.append((meshes[0], first))
-        print(_row(meshes[0] + "*", first, 0.0) + "  (* read from --start)")
-    else:
-        warm = None
-        if knee is not None:
-            warm, wall = solve(meshes[0], None, None, "locked")
-            print(_row("locked", warm, wall))
-        first, wall = solve(meshes[0], warm, knee, meshes[0])
-        steps.append((meshes[0], first))
-        print(_row(meshes[0], first, wall))
-    for mesh in meshes[1:]:
-        p, wall = solve(mesh, steps[-1][1], knee, mesh)
-        steps.append((mesh, p))
-        print(_row(mesh, p, wall))
-    if args.save_dir is not None:
-        args.save_dir.mkdir(parents=True, exist_ok=True)
-        for mesh, p in steps:
-            (args.save_dir / f"ka{args.ka:g}_{args.collocation}_{mesh}.json").write_text(json.dumps(p.to_dict()))
+def _table(title: str, steps: list[tuple[str, Prediction]]) -> float:
+    """Print each measure on every mesh and its change at every halving; return the largest at the last."""
     header = "".join(f"{m:>11}" for m, _ in steps) + "".join(f"{'-> ' + m:>14}" for m, _ in steps[1:])
-    print(f"\n  {'measure':<21}{header}")
+    print(f"\n  {title:<21}{header}")
     flat = [_flat(p.measures) for _, p in steps]
     worst = 0.0
     for k in flat[0]:
@@ -100,8 +57,80 @@ def main() -> None:
         worst = max([worst] + [abs(c) for c in changes[-1:]])
         print(f"  {k:<21}" + "".join(f"{f[k]:>11.3f}" for f in flat) + "".join(f"{c:>13.2f}%" for c in changes))
     if len(steps) > 1:
-        print(f"\nlargest change of a measure at the last halving ({steps[-2][0]} -> {steps[-1][0]}): {worst:.2f} %"
-              f"  (criterion 2 %; every solve converged: {all(p.converged for _, p in steps)})")
+        print(f"  largest change at the last halving ({steps[-2][0]} -> {steps[-1][0]}): {worst:.2f} %  "
+              f"(criterion 2 %; every solve converged: {all(p.converged for _, p in steps)})")
+    return worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ka", type=float, default=30.0, help="maximum knee flexion, degrees (0 = locked knee)")
+    ap.add_argument("--meshes", default="default,fine", help="comma-separated, each the previous one halved")
+    ap.add_argument("--collocation", default="trapezoidal",
+                    choices=["trapezoidal", "hermite_simpson", "constant_rates"])
+    ap.add_argument("--tol", type=float, default=None, help="IPOPT tol for every solve (default: the library's 1e-4)")
+    ap.add_argument("--start", type=Path, default=None,
+                    help="stored prediction (JSON) on the first mesh to start from "
+                         "(with --from-locked: the locked knee)")
+    ap.add_argument("--from-locked", action="store_true",
+                    help="refine the locked knee along the meshes and solve k_a on each mesh from that mesh's "
+                         "locked knee, as a sweep would (default: refine the k_a solution itself)")
+    ap.add_argument("--save-dir", type=Path, default=None, help="write each step's prediction there as JSON")
+    args = ap.parse_args()
+    meshes = args.meshes.split(",")
+    unknown = [m for m in meshes if m not in MESH_SIZES]
+    if unknown:
+        ap.error(f"unknown mesh {unknown[0]!r}; choose from {', '.join(MESH_SIZES)}")
+    start = Prediction.from_dict(json.loads(args.start.read_text())) if args.start is not None else None
+    if start is not None and start.mesh != meshes[0]:
+        ap.error(f"--start is on mesh {start.mesh!r}, not {meshes[0]!r}")
+    subject = Subject(mass_kg=72, height_m=1.72, sex="male")
+    knee = KneeTrajectory(k_a=args.ka) if args.ka else None
+    opts = _options(args.tol)
+
+    def solve(mesh: str, warm: Prediction | None, setting, name: str) -> Prediction:
+        t0 = time.perf_counter()
+        p = predict(subject, knee=setting, mesh=mesh, warm_start=warm, progress=_progress(name),
+                    collocation=args.collocation, ipopt_options=opts)
+        print(_row(name, p, time.perf_counter() - t0), flush=True)
+        return p
+
+    def chain(setting, first: Prediction | None, label: str) -> list[tuple[str, Prediction]]:
+        """``setting`` on the first mesh (from ``first`` if given, else solved), then refined mesh by mesh."""
+        if first is None:
+            first = solve(meshes[0], None, setting, f"{label} {meshes[0]}")
+        else:
+            print(_row(f"{label} {meshes[0]}*", first, 0.0) + "  (* read from --start)")
+        steps = [(meshes[0], first)]
+        for mesh in meshes[1:]:
+            steps.append((mesh, solve(mesh, steps[-1][1], setting, f"{label} {mesh}")))
+        return steps
+
+    protocol = "k_a from each mesh's locked knee" if args.from_locked else "the solution refined"
+    print(f"k_a = {args.ka:g} deg, collocation {args.collocation}, meshes {' -> '.join(meshes)}, "
+          f"tol {args.tol or 1e-4:g}, {protocol}")
+    locked_steps: list[tuple[str, Prediction]] = []
+    if knee is None:
+        steps = chain(None, start, "locked")
+    elif args.from_locked:
+        locked_steps = chain(None, start, "locked")
+        steps = [(mesh, solve(mesh, lk, knee, f"k_a {mesh}")) for mesh, lk in locked_steps]
+    else:
+        first = start
+        if first is None:
+            first = solve(meshes[0], solve(meshes[0], None, None, "locked"), knee, f"k_a {meshes[0]}")
+        steps = chain(knee, first, "k_a")
+    if args.save_dir is not None:
+        args.save_dir.mkdir(parents=True, exist_ok=True)
+        for tag, run in (("ka0", locked_steps), (f"ka{args.ka:g}", steps)):
+            for mesh, p in run:
+                (args.save_dir / f"{tag}_{args.collocation}_{mesh}.json").write_text(json.dumps(p.to_dict()))
+    if locked_steps:
+        _table("locked knee", locked_steps)
+        print("\n  sweep score of k_a against the locked knee on each mesh (sweep.score_components): " + ", ".join(
+            f"{mesh} {sum(score_components(p.measures, lk.measures).values()) / 4:+.2f} %"
+            for (mesh, p), (_, lk) in zip(steps, locked_steps)))
+    _table(f"k_a = {args.ka:g} deg" if knee is not None else "locked knee", steps)
 
 
 if __name__ == "__main__":
