@@ -4,11 +4,12 @@ For the locked knee and k_a = 30 deg (default SCI subject) it solves:
 
 1. the default mesh as a user would (locked knee from the reference, k_a = 30 deg warm-started
    from the locked knee);
-2. the fine mesh (every interval halved) the same way;
+2. the fine mesh (every interval halved) the same way: ``predict`` continues the fine locked knee
+   from the default mesh's and solves k_a = 30 deg from the fine locked knee;
 3. the default mesh again, starting from 2 (its nodes are every other node of 2);
 4. the fine mesh again, starting from 1 (1 interpolated on its collocated curves).
 
-1 against 2 is the change when the interval is halved. 3 and 4 tell whether that change is the
+1 against 2 is the change when the interval is halved (for the locked knee 2 and 4 are the same solve). 3 and 4 tell whether that change is the
 discretisation or the optimiser's path: if each mesh had an optimum next to the other's, 3 would
 stay at 2 and 4 at 1 (up to the discretisation); if they return to their own mesh's solution or
 go elsewhere, the optima themselves move with the mesh. Results 1 and 2 go through the results

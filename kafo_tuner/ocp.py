@@ -86,6 +86,11 @@ MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine"
 _HALVED = {"fine": "default", "very_fine": "fine"}  # this mesh is that mesh with every interval cut in two
 
 
+def coarser_mesh(mesh: str) -> str | None:
+    """The mesh that ``mesh`` halves (``"fine"`` -> ``"default"``), or None for a mesh built from its sizes."""
+    return _HALVED.get(mesh)
+
+
 def _swing_split(n: int, knee_cycle_s: float, rest_max_s: float) -> tuple[int, int]:
     """Intervals of a leg swing's knee cycle and of its rest, in proportion to their longest durations.
 

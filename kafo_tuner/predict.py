@@ -17,7 +17,7 @@ from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_sid
 from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
-                  build_mesh, default_bounds, hermite_midpoints, rates_from_states)
+                  build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
@@ -62,18 +62,34 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ``"trapezoidal"``, ``"hermite_simpson"`` (each interval's midpoint a collocation point too) or
     ``"constant_rates"`` (jerk and torque rate held over each interval, the states integrated exactly,
     contact also held halfway through each interval; solved from a trapezoidal solution first unless
-    ``warm_start`` is a constant-rate one).
+    ``warm_start`` is a constant-rate one). Without ``warm_start``, a mesh that halves another (``"fine"``,
+    ``"very_fine"``) continues from a solution on the coarser one: the locked knee from the coarser
+    mesh's locked knee, a knee setting from this mesh's locked knee. Earlier solves are listed in
+    ``extra["stages"]`` (with their measures) and counted in ``iterations`` and ``solve_time_s``.
     """
     device = device or Device()
+    staged = None  # the earlier solve this prediction continues from; its work counts as this prediction's
+    coarser = coarser_mesh(mesh)
+    if warm_start is None and coarser is not None:
+        # the reference is laid out on the default mesh; a finer mesh started from it took 1,242 iterations
+        # (locked knee, fine mesh), while the default-mesh solution refined took 73. A knee setting starts from
+        # the locked knee of its own mesh, as in a sweep: refining a flexed-knee solution itself wandered.
+        if is_locked_setting(knee):
+            log(f"predict: {mesh} mesh, first the {coarser} mesh to continue from")
+            warm_start = predict(subject, device, None, pattern, None, coarser, progress, cost, reference, log,
+                                 ipopt_options, collocation)
+        else:
+            log(f"predict: {mesh} mesh, first the locked knee on it to start from")
+            warm_start = predict(subject, device, None, pattern, None, mesh, progress, cost, reference, log,
+                                 ipopt_options, collocation)
+        staged = warm_start
     if collocation == "constant_rates" and (warm_start is None or warm_start.extra.get("collocation") != collocation):
         # the midpoint contact constraints from a start of nodes only made IPOPT diverge (locked knee from the
         # reference, default mesh); from a trapezoidal solution of the same problem it converges
         log("predict: constant rates, stage 1: a trapezoidal solution to start from")
         warm_start = predict(subject, device, knee, pattern, warm_start, mesh, progress, cost, reference, log,
                              ipopt_options, "trapezoidal")
-        staged = warm_start
-    else:
-        staged = None
+        staged = warm_start  # the trapezoidal solve already counts any stage before it
     pat = load_pattern(pattern)
     model = build_model(subject, device)
     nodes = _nodes_for(model)
@@ -116,12 +132,23 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
     sol = ocp.unpack(out.x)
     result = _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
-    if staged is not None:  # the work of both stages is the prediction's
-        result.extra["stages"] = [{"collocation": "trapezoidal", "converged": staged.converged,
-                                   "iterations": staged.iterations, "solve_time_s": staged.solve_time_s}]
+    if staged is not None:  # the work of every stage is the prediction's
+        result.extra["stages"] = stage_records(staged)
         result.iterations += staged.iterations
         result.solve_time_s += staged.solve_time_s
     return result
+
+
+def stage_records(stage: Prediction) -> list[dict]:
+    """One record per solve of a staged prediction, in order: its own earlier stages, then itself alone.
+
+    Each keeps its measures, so a fine-mesh prediction shows what its coarser stage predicted."""
+    earlier = list(stage.extra.get("stages", []))
+    return earlier + [{"mesh": stage.mesh, "knee": describe_setting(knee_setting_from_dict(stage.knee)),
+                       "collocation": stage.extra.get("collocation", "trapezoidal"), "converged": stage.converged,
+                       "iterations": stage.iterations - sum(s["iterations"] for s in earlier),
+                       "solve_time_s": stage.solve_time_s - sum(s["solve_time_s"] for s in earlier),
+                       "measures": stage.measures.model_dump() if stage.measures is not None else None}]
 
 
 def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP, mesh_name: str,

@@ -1,0 +1,51 @@
+"""Slow tier: a fine-mesh locked-knee prediction as a user runs it (continued from the default mesh).
+
+The fine mesh halves every interval of the default one. Started from the stored reference it took
+1,242 iterations, so ``predict`` solves the default mesh first and refines that solution. The stage
+record keeps the default mesh's measures: one prediction shows what halving the interval changed.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from kafo_tuner import predict
+from kafo_tuner.knee import describe_setting
+from kafo_tuner.measures import ClinicalMeasures
+from test_predict import (  # noqa: F401  (collected here with this module's fixtures)
+    test_converges_and_passes_independent_check,
+    test_cycle_is_periodic_with_stride_shift,
+    test_ground_reactions_zero_in_swing_and_carry_the_weight,
+    test_knee_follows_trajectory_in_swing_and_is_locked_in_stance,
+    test_measures_in_physiological_ranges,
+    test_motor_and_hip_bounds_hold,
+)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def pred(sci_subject):
+    return predict(sci_subject, mesh="fine")
+
+
+def _values(m: ClinicalMeasures) -> dict[str, float]:
+    return {"clearance R": m.foot_clearance_m.right, "clearance L": m.foot_clearance_m.left,
+            "stride": m.stride_length_m, "cadence": m.cadence_steps_per_min,
+            "hip ROM R": m.hip_flexion_rom_deg.right, "hip ROM L": m.hip_flexion_rom_deg.left}
+
+
+def test_continued_from_the_default_mesh_and_reports_that_stage(pred):
+    (stage,) = pred.extra["stages"]
+    assert stage["mesh"] == "default" and stage["knee"] == describe_setting(None) and stage["converged"]
+    assert pred.mesh == "fine" and pred.q.shape[0] - 1 == 96  # every one of the default mesh's 48 intervals halved
+    assert pred.iterations > stage["iterations"] > 0
+    assert pred.solve_time_s > stage["solve_time_s"] > 0
+
+
+def test_halving_the_interval_moves_the_locked_knee_little(pred):
+    """Mesh convergence of the locked knee: every measure within 5 % of the default mesh's (2.1 % measured)."""
+    coarse = _values(ClinicalMeasures.model_validate(pred.extra["stages"][0]["measures"]))
+    fine = _values(pred.measures)
+    changes = {k: abs(fine[k] - coarse[k]) / abs(coarse[k]) for k in fine}
+    assert max(changes.values()) < 0.05, changes
