@@ -74,14 +74,10 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         # the reference is laid out on the default mesh; a finer mesh started from it took 1,242 iterations
         # (locked knee, fine mesh), while the default-mesh solution refined took 73. A knee setting starts from
         # the locked knee of its own mesh, as in a sweep: refining a flexed-knee solution itself wandered.
-        if is_locked_setting(knee):
-            log(f"predict: {mesh} mesh, first the {coarser} mesh to continue from")
-            warm_start = predict(subject, device, None, pattern, None, coarser, progress, cost, reference, log,
-                                 ipopt_options, collocation)
-        else:
-            log(f"predict: {mesh} mesh, first the locked knee on it to start from")
-            warm_start = predict(subject, device, None, pattern, None, mesh, progress, cost, reference, log,
-                                 ipopt_options, collocation)
+        start_mesh = coarser if is_locked_setting(knee) else mesh
+        log(f"predict: {mesh} mesh, first the locked knee on the {start_mesh} mesh to start from")
+        warm_start = predict(subject, device, None, pattern, None, start_mesh, progress, cost, reference, log,
+                             ipopt_options, collocation)
         staged = warm_start
     if collocation == "constant_rates" and (warm_start is None or warm_start.extra.get("collocation") != collocation):
         # the midpoint contact constraints from a start of nodes only made IPOPT diverge (locked knee from the
