@@ -82,8 +82,10 @@ class SweepRequest(BaseModel):
     grid: StrictSweepGrid
     pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
                          json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
-    mesh: Literal["default", "coarse"] = Field(
-        "default", description="Collocation mesh: 'default', or 'coarse' (fast, less accurate preview).")
+    mesh: Literal["default", "coarse", "fine"] = Field(
+        "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); or 'fine' "
+                               "(every default interval halved: closer to the mesh-independent answer, several "
+                               "minutes a setting).")
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
 
     @field_validator("pattern")

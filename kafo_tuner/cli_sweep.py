@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TextIO
 
 from .cli import EXIT_FAILED, _add_subject_args, subject_and_device
+from .sweep import MESHES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         left.add_argument(f"--left-{flag}", type=float, nargs="+", default=None, metavar=meta,
                           help=f"left knee's {text}")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern (default four_point_alternating)")
-    p.add_argument("--mesh", default="default", choices=("default", "coarse"), help="collocation mesh (coarse = fast)")
+    p.add_argument("--mesh", default="default", choices=MESHES,
+                   help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a setting)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")

@@ -38,7 +38,8 @@ from .subject import Device, Subject
 PARAMETERS: tuple[str, ...] = ("k_a", "k_s", "k_w", "t_c")
 MAX_SETTINGS = 48
 DEFAULT_PATTERN = "four_point_alternating"
-MESHES = ("default", "coarse")
+# meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting)
+MESHES = ("default", "coarse", "fine")
 BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
 KNEE_DEFAULTS: dict[str, float] = {"k_a": 30.0, **{p: float(KneeTrajectory.model_fields[p].default)

@@ -21,7 +21,7 @@ from api.config import Settings
 from api.testing import prepare_cache, start_server
 from kafo_tuner import Device, KneeTrajectory, Subject
 from kafo_tuner.results_store import ResultStore, request_key
-from kafo_tuner.sweep import DEFAULT_PATTERN, MAX_SETTINGS
+from kafo_tuner.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -88,7 +88,7 @@ BAD = [
     ({"subject": SCI, "grid": {"k_a": list(range(0, 70, 10)), "t_c": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]}},
      ["grid"], f"at most {MAX_SETTINGS}"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "pattern": "moonwalk"}, ["pattern"], "unknown crutch pattern"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "ultra"}, ["mesh"], "'default' or 'coarse'"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "ultra"}, ["mesh"], "'coarse' or 'fine'"),
     ({"grid": {"k_a": [30]}}, ["subject"], "Field required"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "colour": "red"}, ["colour"], "Extra inputs"),
 ]
@@ -164,6 +164,7 @@ def test_health_and_openapi(api_only):
     schemas = spec["components"]["schemas"]
     assert schemas["SweepRequest"]["examples"] and schemas["Subject"]["examples"]
     assert "pattern" in schemas["SweepRequest"]["properties"]
+    assert schemas["SweepRequest"]["properties"]["mesh"]["enum"] == list(MESHES) == h["meshes"]  # one list everywhere
     assert api_only.get("/").status_code == 200 and api_only.get("/static/plotly.min.js").status_code == 200
 
 

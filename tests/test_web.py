@@ -11,6 +11,7 @@ import os
 import shutil
 from pathlib import Path
 
+import httpx
 import pytest
 
 from api.testing import running_server
@@ -76,6 +77,8 @@ def test_form_shows_inline_validation(server, page):
     page.screenshot(path=str(ARTIFACTS / "web-form-validation.png"), full_page=True)
     page.fill("#k_s", "-0.3")
     grid_err.wait_for(state="hidden")
+    meshes = httpx.get(server.url + "/v1/health").json()["meshes"]  # the form offers exactly what the API accepts
+    assert page.eval_on_selector_all("#mesh option", "els => els.map(e => e.value)") == meshes
 
 
 @pytest.mark.slow  # a real sweep: slow tier
