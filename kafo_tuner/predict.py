@@ -32,6 +32,11 @@ CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mis
 # fine mesh): locked knee 101-302 iterations where the standard start wandered past 250 to 5x the objective
 REFINE_START = {"ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6}
 
+# A solve refined from a coarser mesh (same setting) whose objective ends this far above the coarser one has
+# left that optimum for a worse one. Measured (SCI subject, trapezoidal): where the refinement stayed, the
+# objective changed by at most 2 %; where it left (locked knee, fine -> very_fine), +67 %, clearance +68 %.
+OBJECTIVE_RISE_LIMIT = 0.10
+
 _NODE_CACHE: dict[str, NodeFunctions] = {}
 
 
@@ -126,13 +131,58 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             # Trapezoidal starts are interpolated, and there IPOPT's standard start did better.
             ipopt_options = {**REFINE_START, **(ipopt_options or {})}
     out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
+    refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation) else None
+    retry = None
+    if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
+        # left the coarser optimum: once more from the same start, with a small barrier that keeps IPOPT near it
+        log(f"predict: objective {out.objective:.4g} is {100 * _objective_rise(refined_from, out.objective):.0f} % "
+            f"above the {refined_from.mesh} mesh's; solving again from the same start with a small barrier")
+        retry = solve_ocp(ocp, x0, progress=progress, options={**REFINE_START, **(ipopt_options or {})})
+    first = out
+    if retry is not None and retry.converged and retry.objective < out.objective:
+        out = retry
     sol = ocp.unpack(out.x)
     result = _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
+    if retry is not None:  # both solves are this prediction's work
+        other = retry if out is first else first
+        result.iterations += other.iterations
+        result.solve_time_s += other.solve_time_s
+    if refined_from is not None:
+        result.extra["refinement"] = refinement_record(refined_from, first, retry, out)
+        if result.extra["refinement"]["left_coarser_optimum"]:
+            log(f"predict: warning: the {mesh}-mesh solution is a worse optimum than the {refined_from.mesh} mesh's "
+                f"(objective {100 * result.extra['refinement']['objective_rise']:+.0f} %)")
     if staged is not None:  # the work of every stage is the prediction's
         result.extra["stages"] = stage_records(staged)
         result.iterations += staged.iterations
         result.solve_time_s += staged.solve_time_s
     return result
+
+
+def _is_refinement(warm_start: Prediction | None, knee: KneeSetting, mesh: str, collocation: str) -> bool:
+    """True when the start is a converged solution of this same problem on another mesh."""
+    if warm_start is None or warm_start.mesh == mesh or not warm_start.converged:
+        return False
+    same_knee = warm_start.knee == (None if knee is None else knee.model_dump())
+    return same_knee and warm_start.extra.get("collocation", "trapezoidal") == collocation \
+        and warm_start.extra.get("objective") is not None
+
+
+def _objective_rise(coarser: Prediction, objective: float) -> float:
+    """Relative change of the objective from the coarser solution (each mesh scaled by its own reference)."""
+    base = float(coarser.extra["objective"])
+    return (objective - base) / abs(base) if base else 0.0
+
+
+def refinement_record(coarser: Prediction, first, retry, kept) -> dict:
+    """How a solve refined from a coarser mesh compares with it; ``left_coarser_optimum`` flags a worse optimum."""
+    rise = _objective_rise(coarser, kept.objective)
+    return {"from_mesh": coarser.mesh, "objective_from": float(coarser.extra["objective"]),
+            "objective": float(kept.objective), "objective_rise": rise,
+            "first_objective": float(first.objective), "retried": retry is not None,
+            "retry_objective": None if retry is None else float(retry.objective),
+            "retry_converged": None if retry is None else bool(retry.converged),
+            "left_coarser_optimum": bool(kept.converged and rise > OBJECTIVE_RISE_LIMIT)}
 
 
 def stage_records(stage: Prediction) -> list[dict]:
@@ -144,6 +194,7 @@ def stage_records(stage: Prediction) -> list[dict]:
                        "collocation": stage.extra.get("collocation", "trapezoidal"), "converged": stage.converged,
                        "iterations": stage.iterations - sum(s["iterations"] for s in earlier),
                        "solve_time_s": stage.solve_time_s - sum(s["solve_time_s"] for s in earlier),
+                       "objective": stage.extra.get("objective"),
                        "measures": stage.measures.model_dump() if stage.measures is not None else None}]
 
 

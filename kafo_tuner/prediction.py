@@ -135,4 +135,5 @@ class Prediction:
                 "knee_torque_limit_nm": self.knee_torque_limit_nm,
                 "crutch_peak_load_bw": round(self.crutch_peak_load_bw, 3),
                 "cycle_s": round(float(self.time[-1] - self.time[0]), 3), "stride_m": round(self.stride_m, 4),
-                "mesh": self.mesh, "collocation": self.extra.get("collocation", "trapezoidal"), "check": self.check}
+                "mesh": self.mesh, "collocation": self.extra.get("collocation", "trapezoidal"), "check": self.check,
+                "refinement": self.extra.get("refinement")}

@@ -258,7 +258,7 @@ class SweepWarning(BaseModel):
     """A finding the physiotherapist must see next to the setting."""
 
     code: Literal["invalid_setting", "solve_failed", "not_converged", "infeasible", "check_failed",
-                  "motor_at_limit", "low_clearance", "baseline_unavailable"]
+                  "motor_at_limit", "low_clearance", "baseline_unavailable", "left_coarser_optimum"]
     message: str
 
 
@@ -521,6 +521,11 @@ def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
         worst = {k: v for k, v in check.items() if k != "passed" and isinstance(v, (int, float))}
         detail = ", ".join(f"{k} {v:.3g}" for k, v in worst.items())
         out.append(SweepWarning(code="check_failed", message=f"dynamic-consistency check failed ({detail})"))
+    refined = (_get(pred, "extra") or {}).get("refinement") or {}
+    if refined.get("left_coarser_optimum"):
+        out.append(SweepWarning(code="left_coarser_optimum", message=(
+            f"refined from the {refined['from_mesh']} mesh, the solver settled in a worse optimum (objective "
+            f"{100 * refined['objective_rise']:+.0f} %): compare with the {refined['from_mesh']}-mesh prediction")))
     peak, limit = _get(pred, "knee_peak_torque_nm"), _get(pred, "knee_torque_limit_nm")
     if peak is not None and limit:
         if peak >= th.motor_limit_fraction * limit:

@@ -49,3 +49,11 @@ def test_halving_the_interval_moves_the_locked_knee_little(pred):
     fine = _values(pred.measures)
     changes = {k: abs(fine[k] - coarse[k]) / abs(coarse[k]) for k in fine}
     assert max(changes.values()) < 0.05, changes
+
+
+def test_refinement_stayed_with_the_default_mesh_optimum(pred):
+    """The objective (each mesh scaled by its own reference) moved by a few per cent, not to a worse optimum."""
+    ref = pred.extra["refinement"]
+    assert ref["from_mesh"] == "default" and ref["objective_from"] == pred.extra["stages"][0]["objective"]
+    assert ref["objective"] == pred.extra["objective"]
+    assert abs(ref["objective_rise"]) < 0.05 and not ref["left_coarser_optimum"], ref  # -1.8 % measured
