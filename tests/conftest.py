@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+pytest.register_assert_rewrite("prediction_checks")  # the shared physical checks report like test code
+
 from api.testing import prepare_cache
 
 from kafo_tuner import Subject, build_model

@@ -11,14 +11,7 @@ import pytest
 
 from kafo_tuner import predict
 from kafo_tuner.predict import CHECK_LIMITS
-from test_predict import (  # noqa: F401  (collected here with this module's fixtures)
-    test_converges_and_passes_independent_check,
-    test_cycle_is_periodic_with_stride_shift,
-    test_ground_reactions_zero_in_swing_and_carry_the_weight,
-    test_knee_follows_trajectory_in_swing_and_is_locked_in_stance,
-    test_measures_in_physiological_ranges,
-    test_motor_and_hip_bounds_hold,
-)
+from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = pytest.mark.slow
 

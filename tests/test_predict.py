@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, predict
-from kafo_tuner.knee import knee_for_side, knee_setting_from_dict
 from kafo_tuner.results_store import ResultStore, cached_predict
 from kafo_tuner.opensim_files import read_storage
 from kafo_tuner.prediction import ROTATIONAL
+from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 KNEES = ("knee_angle_r", "knee_angle_l")
 
@@ -43,67 +43,6 @@ def per_leg(sci_subject, flexed):
 @pytest.fixture(params=["locked", "flexed", "per_leg"])
 def pred(request):
     return request.getfixturevalue(request.param)
-
-
-def test_converges_and_passes_independent_check(pred):
-    assert pred.converged, pred.status
-    assert pred.check["passed"], pred.check
-    assert pred.check["pelvis_residual"] <= 1.05
-    assert pred.usable
-
-
-def test_knee_follows_trajectory_in_swing_and_is_locked_in_stance(pred):
-    setting = knee_setting_from_dict(pred.knee)
-    T = pred.time[-1] - pred.time[0]
-    for side in ("r", "l"):
-        knee = knee_for_side(setting, side)
-        col = pred.coordinates.index(f"knee_angle_{side}")
-        on = pred.stance[f"foot_{side}"]
-        np.testing.assert_allclose(pred.q[on, col], 0.0, atol=1e-12)
-        start = pred.time[np.where(on[:-1] & ~on[1:])[0][0] + 1]
-        t_rel = np.mod(pred.time - start, T)
-        expected = np.zeros_like(t_rel) if knee is None else np.where(t_rel <= knee.t_c, knee.theta(np.minimum(t_rel, knee.t_c)), 0)
-        np.testing.assert_allclose(pred.q[:, col], expected, atol=1e-9)
-        if knee is not None:
-            assert pred.q[:, col].max() == pytest.approx(knee.k_a_rad, rel=0.05)
-            swing_duration = np.sum(np.diff(pred.time)[~on[:-1]])
-            assert swing_duration >= knee.t_c - 1e-9
-
-
-def test_motor_and_hip_bounds_hold(pred):
-    for k in KNEES:
-        assert np.max(np.abs(pred.tau[:, pred.torque_names.index(k)])) <= pred.knee_torque_limit_nm + 1e-6
-    assert pred.knee_torque_limit_nm == 34.0
-    for hip, limit in pred.hip_torque_limits_nm.items():
-        assert np.max(np.abs(pred.tau[:, pred.torque_names.index(hip)])) <= limit + 1e-6
-
-
-def test_cycle_is_periodic_with_stride_shift(pred):
-    d = pred.q[-1] - pred.q[0]
-    tx = pred.coordinates.index("pelvis_tx")
-    assert d[tx] == pytest.approx(pred.stride_m, abs=1e-9)
-    d[tx] = 0.0
-    np.testing.assert_allclose(d, 0.0, atol=1e-8)
-    np.testing.assert_allclose(pred.qd[-1], pred.qd[0], atol=1e-8)
-    np.testing.assert_allclose(pred.tau[-1], pred.tau[0], atol=1e-6)
-
-
-def test_ground_reactions_zero_in_swing_and_carry_the_weight(pred):
-    for c, f in pred.grf.items():
-        np.testing.assert_allclose(f[~pred.stance[c]], 0.0, atol=1e-9)
-    bw = 9.81 * (pred.subject["mass_kg"] + 2 * (1.2 + 1.0 + 0.5))
-    mean_vertical = sum(np.trapezoid(f[:, 1], pred.time) for f in pred.grf.values()) / (pred.time[-1] - pred.time[0])
-    # over a periodic cycle the mean vertical ground force equals the weight (no net vertical momentum change)
-    assert mean_vertical == pytest.approx(bw, rel=0.03)
-
-
-def test_measures_in_physiological_ranges(pred):
-    m = pred.measures
-    assert 15 <= m.cadence_steps_per_min <= 60
-    assert 0.2 <= m.stride_length_m <= 1.0
-    for side in ("right", "left"):
-        assert 0.0 <= getattr(m.foot_clearance_m, side) <= 0.15
-        assert 5 <= getattr(m.hip_flexion_rom_deg, side) <= 80
 
 
 def test_opensim_files_and_json_round_trip(pred, tmp_path):
