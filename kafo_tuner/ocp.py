@@ -81,6 +81,23 @@ class Mesh:
         return np.array(t)
 
 
+@dataclass(frozen=True)
+class RowBlock:
+    """The constraint rows (of ``CrutchOCP.g``) added together: ``rows`` per column, one column per entry of ``at``.
+
+    ``index`` says what a column stands for ("node", "interval", or None for one global column);
+    ``per_length`` marks constraints posed at collocation points, whose multipliers scale with the
+    interval length (a refined mesh halves them), unlike the defects' and the boundary conditions'.
+    """
+
+    label: str
+    index: str | None
+    rows: int
+    at: tuple[int, ...]
+    start: int
+    per_length: bool
+
+
 # intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8)}
 _HALVED = {"fine": "default", "very_fine": "fine"}  # this mesh is that mesh with every interval cut in two
@@ -488,11 +505,19 @@ class CrutchOCP:
         TAU, GRF = phys["tau"], phys["grf"]
 
         g, lbg, ubg = [], [], []
+        self.row_blocks: list[RowBlock] = []
+        n_rows = [0]
 
-        def add(expr, lo, hi):
+        def add(expr, lo, hi, label: str = "", index: str | None = None, at=None, per_length: bool = False):
+            cols = expr.shape[1]
+            at = tuple(int(a) for a in (range(cols) if at is None else at)) if index is not None else (0,)
+            assert index is None or len(at) == cols, (label, len(at), cols)
+            self.row_blocks.append(RowBlock(label, index, expr.shape[0] if index is not None else expr.numel(),
+                                            at, n_rows[0], per_length))
             expr = ca.vec(expr)
             g.append(expr)
             n = expr.shape[0]
+            n_rows[0] += n
             lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy() if np.ndim(lo) == 0 else np.asarray(lo, float).ravel())
             ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy() if np.ndim(hi) == 0 else np.asarray(hi, float).ravel())
 
@@ -506,21 +531,25 @@ class CrutchOCP:
             for name, X, expected in (("q", q, q[:, :N] + H * qd[:, :N] + H**2 / 2 * qdd[:, :N] + H**3 / 6 * J),
                                       ("qd", qd, qd[:, :N] + H * qdd[:, :N] + H**2 / 2 * J),
                                       ("qdd", qdd, qdd[:, :N] + H * J)):
-                add(ca.diag(ca.DM(1.0 / sc[name])) @ (X[:, 1:] - expected), 0.0, 0.0)
+                add(ca.diag(ca.DM(1.0 / sc[name])) @ (X[:, 1:] - expected), 0.0, 0.0, f"defect:{name}", "interval")
             T_ = phys["tau"]
-            add((T_[:, 1:] - T_[:, :N] - ca.repmat(h, 25, 1) * phys["taud"][:, :N]) / S.tau, 0.0, 0.0)
+            add((T_[:, 1:] - T_[:, :N] - ca.repmat(h, 25, 1) * phys["taud"][:, :N]) / S.tau, 0.0, 0.0, "defect:tau",
+                "interval")
         chain = (("q", "qd"), ("qd", "qdd"), ("qdd", "jerk"), ("tau", "taud"))
         for state, rate in () if self.constant_rates else chain:  # trapezoidal or Hermite-Simpson
             X, Xd = phys[state], phys[rate]
             H = ca.repmat(h, X.shape[0], 1)
             inv = ca.diag(ca.DM(1.0 / sc[state]))
             if not self.hs:  # trapezoidal
-                add(inv @ (X[:, 1:] - X[:, :-1] - 0.5 * (Xd[:, 1:] + Xd[:, :-1]) * H), 0.0, 0.0)
+                add(inv @ (X[:, 1:] - X[:, :-1] - 0.5 * (Xd[:, 1:] + Xd[:, :-1]) * H), 0.0, 0.0, f"defect:{state}",
+                    "interval")
                 continue
             Xm, Xdm = mphys[state], mphys[rate]
             # midpoint on the cubic Hermite of the interval, and Simpson's rule across it
-            add(inv @ (Xm - 0.5 * (X[:, :-1] + X[:, 1:]) - H / 8 * (Xd[:, :-1] - Xd[:, 1:])), 0.0, 0.0)
-            add(inv @ (X[:, 1:] - X[:, :-1] - H / 6 * (Xd[:, :-1] + 4 * Xdm + Xd[:, 1:])), 0.0, 0.0)
+            add(inv @ (Xm - 0.5 * (X[:, :-1] + X[:, 1:]) - H / 8 * (Xd[:, :-1] - Xd[:, 1:])), 0.0, 0.0,
+                f"hermite:{state}", "interval")
+            add(inv @ (X[:, 1:] - X[:, :-1] - H / 6 * (Xd[:, :-1] + 4 * Xdm + Xd[:, 1:])), 0.0, 0.0,
+                f"simpson:{state}", "interval")
 
         # per-node model functions, mapped over nodes 0..N-1 (node N equals node 0 by periodicity)
         nodes = self.nodes.eval.map(N, "serial")
@@ -532,13 +561,13 @@ class CrutchOCP:
         stance = {c: mesh.node_stance(c)[:N] for c in CONTACTS}  # node k's stance is its interval's
         grf_lo, grf_hi = self._grf_bounds(stance)
         self.grf_bounds = (grf_lo, grf_hi)
-        self._point_constraints(out, stance, add)
+        self._point_constraints(out, stance, add, where="node")
         mid_costs = None
         if self.hs:
             Qm, QDm, QDDm = (full(mphys, n, r, self.p_knee_mid) for r, n in enumerate(("q", "qd", "qdd")))
             self.Qm = Qm
             mid_out = nodes(Qm, QDm, QDDm, mphys["tau"], mphys["grf"])
-            self._point_constraints(mid_out, stance, add)
+            self._point_constraints(mid_out, stance, add, where="interval")
             mid_costs = mid_out[9]
         if self.constant_rates:
             self._midpoint_contact(phys, h, full, nodes, stance, add)
@@ -551,13 +580,16 @@ class CrutchOCP:
                     wrapped = j < anchor  # after the cycle end: node j is node j + N, advanced by the stride
                     dx = forward[row, j] + (stride if wrapped else 0) - forward[row, anchor]
                     dz = lateral[row, j] - lateral[row, anchor]
-                    add(ca.vertcat(dx, dz), -b.stance_drift_m, b.stance_drift_m)
+                    add(ca.vertcat(dx, dz), -b.stance_drift_m, b.stance_drift_m, f"drift {c}", "node", [j],
+                        per_length=True)
         # no crossing: feet apart, crutch tips lateral to the feet
-        add(lateral[0, :] - lateral[1, :], b.min_foot_width_m, np.inf)
-        add(lateral[2, :] - lateral[0, :], b.min_crutch_foot_width_m, np.inf)
-        add(lateral[1, :] - lateral[3, :], b.min_crutch_foot_width_m, np.inf)
+        add(lateral[0, :] - lateral[1, :], b.min_foot_width_m, np.inf, "feet apart", "node", per_length=True)
+        add(lateral[2, :] - lateral[0, :], b.min_crutch_foot_width_m, np.inf, "right crutch out", "node",
+            per_length=True)
+        add(lateral[1, :] - lateral[3, :], b.min_crutch_foot_width_m, np.inf, "left crutch out", "node",
+            per_length=True)
         # symmetry of foot-crutch lateral distance at the cycle start
-        add((lateral[2, 0] - lateral[0, 0]) - (lateral[1, 0] - lateral[3, 0]), 0.0, 0.0)
+        add((lateral[2, 0] - lateral[0, 0]) - (lateral[1, 0] - lateral[3, 0]), 0.0, 0.0, "symmetry")
 
         # periodicity (pelvis_tx advanced by the stride length)
         tx = list(self.free).index(self.model.coordinates.index("pelvis_tx"))
@@ -568,13 +600,14 @@ class CrutchOCP:
             d = X[:, N] - X[:, 0]
             if name == "q":
                 d = d - ca.DM(shift) * stride
-            add(d / ca.DM(sc[name]), 0.0, 0.0)
+            add(d / ca.DM(sc[name]), 0.0, 0.0, f"periodic {name}")
         T = ca.sum1(dur)
         self.T = T
         add(stride / T, (1 - b.speed_tolerance) * self.spec.speed_ref_m_s,
-            (1 + b.speed_tolerance) * self.spec.speed_ref_m_s)
+            (1 + b.speed_tolerance) * self.spec.speed_ref_m_s, "speed")
 
         self.g = ca.vertcat(*g)
+        assert n_rows[0] == self.g.shape[0]
         self.lbg = np.concatenate(lbg)
         self.ubg = np.concatenate(ubg)
         self.f, self.cost_parts = self._cost(costs, h, mid_costs)
@@ -596,16 +629,21 @@ class CrutchOCP:
         tau = phys["tau"][:, :N] + 0.5 * ca.repmat(h, 25, 1) * phys["taud"][:, :N]
         grf = 0.5 * (phys["grf"][:, :N] + phys["grf"][:, 1:])
         self.mid_out = nodes(Qm, QDm, QDDm, tau, grf)
-        self._point_constraints(self.mid_out, stance, add, dynamics=False)
+        self._point_constraints(self.mid_out, stance, add, dynamics=False, where="interval")
 
-    def _point_constraints(self, out, stance: Mapping[str, np.ndarray], add, dynamics: bool = True) -> None:
-        """Dynamics, contact and swing constraints at N collocation points (nodes, or midpoints) of known stance."""
+    def _point_constraints(self, out, stance: Mapping[str, np.ndarray], add, dynamics: bool = True,
+                           where: str = "node") -> None:
+        """Dynamics, contact and swing constraints at N collocation points (nodes, or midpoints) of known stance.
+
+        ``where`` says which: "node" (columns are nodes) or "interval" (columns are interval midpoints)."""
         (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, _lateral, _forward, _costs) = out
         b, S = self.spec.bounds, self.scales
+        tag = "" if where == "node" else "mid "
         if dynamics:
-            add(pelvis_res[0:3, :], -b.residual_n, b.residual_n)
-            add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm)
-            add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau)
+            add(pelvis_res[0:3, :], -b.residual_n, b.residual_n, tag + "pelvis force", where, per_length=True)
+            add(pelvis_res[3:6, :], -b.residual_nm, b.residual_nm, tag + "pelvis moment", where, per_length=True)
+            add(tau_mis / S.tau, -b.torque_tolerance_nm / S.tau, b.torque_tolerance_nm / S.tau, tag + "torque", where,
+                per_length=True)
         tol_f = b.contact_tolerance_n
         heights = {"foot_r": h_r, "foot_l": h_l, "crutch_r": tip_h[0, :], "crutch_l": tip_h[1, :]}
         slip_rows = {"foot_r": slice(0, 2), "foot_l": slice(2, 4), "crutch_r": slice(4, 6), "crutch_l": slice(6, 8)}
@@ -613,14 +651,16 @@ class CrutchOCP:
             st = np.where(stance[c])[0]
             if len(st):
                 # contact model = ground-reaction control in stance (force rows in N, moments in N m)
-                add(grf_mis[GRF_SLICES[c], st] / S.force, -tol_f / S.force, tol_f / S.force)
+                add(grf_mis[GRF_SLICES[c], st] / S.force, -tol_f / S.force, tol_f / S.force, f"{tag}contact {c}", where,
+                    st, per_length=True)
             sw = np.where(~stance[c])[0]
             if len(sw):
-                add(heights[c][:, sw], b.swing_clearance_m, np.inf)
+                add(heights[c][:, sw], b.swing_clearance_m, np.inf, f"{tag}swing height {c}", where, sw, per_length=True)
         for c in CONTACTS:
             st = np.where(stance[c])[0]
             if len(st):
-                add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s)
+                add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s, f"{tag}slip {c}", where, st,
+                    per_length=True)
 
     def _grf_bounds(self, stance) -> tuple[np.ndarray, np.ndarray]:
         """Ground-reaction control bounds (physical): zero in swing, normal force >= 0 in stance."""

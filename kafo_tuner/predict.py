@@ -7,6 +7,7 @@ torque / hip capacity) -> this problem, warm-started from the reference or a pre
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable, Mapping
 
 import numpy as np
@@ -18,6 +19,7 @@ from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
+from .refine import halved_bound_multipliers, halved_constraint_multipliers
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
@@ -35,7 +37,7 @@ REFINE_START = {"ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_fr
 # A solve refined from a coarser mesh (same setting) whose objective ends this far above the coarser one has
 # left that optimum for a worse one. Measured (SCI subject, trapezoidal): where the refinement stayed, the
 # objective changed by at most 2 %; where it left (locked knee, fine -> very_fine), +67 %, clearance +68 %.
-OBJECTIVE_RISE_LIMIT = 0.10
+OBJECTIVE_RISE_LIMIT = 0.10  # then solved once more with the coarser solution's multipliers (refine.py)
 
 _NODE_CACHE: dict[str, NodeFunctions] = {}
 
@@ -134,10 +136,15 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
-        # left the coarser optimum: once more from the same start, with a small barrier that keeps IPOPT near it
-        log(f"predict: objective {out.objective:.4g} is {100 * _objective_rise(refined_from, out.objective):.0f} % "
-            f"above the {refined_from.mesh} mesh's; solving again from the same start with a small barrier")
-        retry = solve_ocp(ocp, x0, progress=progress, options={**REFINE_START, **(ipopt_options or {})})
+        # left the coarser optimum: once more from the same start with the coarser solution's multipliers, which
+        # held the locked knee (fine -> very_fine) at +3.7 % where this start ended at +70 % and a small barrier
+        # at +540 %. Not the first choice: default -> fine they moved the measures 7 % where this start moved 2.1 %.
+        rise = _objective_rise(refined_from, out.objective)
+        lam_g, lam_x = _halved_multipliers(refined_from, model, spec, pat, ref.cycle_s, ocp, nodes)
+        if lam_g is not None:
+            log(f"predict: objective {out.objective:.4g} is {100 * rise:.0f} % above the {refined_from.mesh} mesh's; "
+                f"solving again from the same start with its multipliers carried over")
+            retry = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g, lam_x0=lam_x)
     first = out
     if retry is not None and retry.converged and retry.objective < out.objective:
         out = retry
@@ -157,6 +164,23 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         result.iterations += staged.iterations
         result.solve_time_s += staged.solve_time_s
     return result
+
+
+def _halved_multipliers(coarse: Prediction, model: CrutchModel, spec: ProblemSpec, pat, cycle_s: float,
+                        ocp: CrutchOCP, nodes: NodeFunctions) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The coarse solution's multipliers on this problem, when its mesh halves the coarse one (else None)."""
+    mult = coarse.extra.get("multipliers") or {}
+    if not mult or coarse.mesh not in MESH_SIZES:
+        return None, None
+    coarse_spec = replace(spec, mesh=build_mesh(pat, cycle_s, knee_setting_from_dict(coarse.knee), coarse.mesh))
+    coarse_ocp = CrutchOCP(model, coarse_spec, nodes)
+    lam_g, lam_x = np.asarray(mult["lam_g"], float), np.asarray(mult["lam_x"], float)
+    if lam_g.shape != (coarse_ocp.g.shape[0],) or lam_x.shape != (coarse_ocp.x.shape[0],):
+        return None, None
+    try:
+        return halved_constraint_multipliers(coarse_ocp, ocp, lam_g), halved_bound_multipliers(coarse_ocp, ocp, lam_x)
+    except ValueError:
+        return None, None
 
 
 def _is_refinement(warm_start: Prediction | None, knee: KneeSetting, mesh: str, collocation: str) -> bool:
