@@ -136,15 +136,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
-        # left the coarser optimum: once more from the same start with the coarser solution's multipliers, which
-        # held the locked knee (fine -> very_fine) at +3.7 % where this start ended at +70 % and a small barrier
-        # at +540 %. Not the first choice: default -> fine they moved the measures 7 % where this start moved 2.1 %.
-        rise = _objective_rise(refined_from, out.objective)
-        lam_g, lam_x = _halved_multipliers(refined_from, model, spec, pat, ref.cycle_s, ocp, nodes)
-        if lam_g is not None:
-            log(f"predict: objective {out.objective:.4g} is {100 * rise:.0f} % above the {refined_from.mesh} mesh's; "
-                f"solving again from the same start with its multipliers carried over")
-            retry = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g, lam_x0=lam_x)
+        retry = _retry_with_coarse_multipliers(refined_from, out, model, spec, pat, ref.cycle_s, ocp, nodes, x0,
+                                               progress, ipopt_options, log)
     first = out
     if retry is not None and retry.converged and retry.objective < out.objective:
         out = retry
@@ -164,6 +157,21 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         result.iterations += staged.iterations
         result.solve_time_s += staged.solve_time_s
     return result
+
+
+def _retry_with_coarse_multipliers(coarse: Prediction, out, model: CrutchModel, spec: ProblemSpec, pat,
+                                   cycle_s: float, ocp: CrutchOCP, nodes: NodeFunctions, x0: np.ndarray,
+                                   progress: ProgressFn | None, options: dict | None, log: Callable[[str], None]):
+    """A refined solve left the coarser optimum: solve once more from the same start with the coarser
+    solution's multipliers (None when it has none that map). They held the locked knee (fine -> very_fine)
+    at +3.7 % where IPOPT's own start ended at +70 % and a small barrier at +540 %; they are not the first
+    choice, since default -> fine they moved the measures by 7 % where IPOPT's own start moved them by 2.1 %."""
+    lam_g, lam_x = _halved_multipliers(coarse, model, spec, pat, cycle_s, ocp, nodes)
+    if lam_g is None:
+        return None
+    log(f"predict: objective {out.objective:.4g} is {100 * _objective_rise(coarse, out.objective):.0f} % above the "
+        f"{coarse.mesh} mesh's; solving again from the same start with its multipliers carried over")
+    return solve_ocp(ocp, x0, progress=progress, options=options, lam_g0=lam_g, lam_x0=lam_x)
 
 
 def _halved_multipliers(coarse: Prediction, model: CrutchModel, spec: ProblemSpec, pat, cycle_s: float,
