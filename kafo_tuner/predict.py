@@ -19,10 +19,10 @@ from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
-from .refine import halved_bound_multipliers, halved_constraint_multipliers
 from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
+from .refine import halved_bound_multipliers, halved_constraint_multipliers
 from .solve import ProgressFn, solve_ocp
 from .subject import Device, Subject
 from .template import gait_targets
