@@ -97,6 +97,11 @@ class RowBlock:
     start: int
     per_length: bool
 
+    @property
+    def stop(self) -> int:
+        """One past the block's last row in ``g``."""
+        return self.start + self.rows * len(self.at)
+
 
 # intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8)}
@@ -506,18 +511,17 @@ class CrutchOCP:
 
         g, lbg, ubg = [], [], []
         self.row_blocks: list[RowBlock] = []
-        n_rows = [0]
 
         def add(expr, lo, hi, label: str = "", index: str | None = None, at=None, per_length: bool = False):
             cols = expr.shape[1]
             at = tuple(int(a) for a in (range(cols) if at is None else at)) if index is not None else (0,)
             assert index is None or len(at) == cols, (label, len(at), cols)
+            start = self.row_blocks[-1].stop if self.row_blocks else 0
             self.row_blocks.append(RowBlock(label, index, expr.shape[0] if index is not None else expr.numel(),
-                                            at, n_rows[0], per_length))
+                                            at, start, per_length))
             expr = ca.vec(expr)
             g.append(expr)
             n = expr.shape[0]
-            n_rows[0] += n
             lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy() if np.ndim(lo) == 0 else np.asarray(lo, float).ravel())
             ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy() if np.ndim(hi) == 0 else np.asarray(hi, float).ravel())
 
@@ -607,7 +611,7 @@ class CrutchOCP:
             (1 + b.speed_tolerance) * self.spec.speed_ref_m_s, "speed")
 
         self.g = ca.vertcat(*g)
-        assert n_rows[0] == self.g.shape[0]
+        assert self.row_blocks[-1].stop == self.g.shape[0]
         self.lbg = np.concatenate(lbg)
         self.ubg = np.concatenate(ubg)
         self.f, self.cost_parts = self._cost(costs, h, mid_costs)

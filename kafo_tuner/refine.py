@@ -33,7 +33,7 @@ def _columns(blocks: list[RowBlock], lam_g: np.ndarray) -> dict[str, dict[int, n
     """Multipliers per constraint label and column (node, interval, or 0 for a global block)."""
     out: dict[str, dict[int, np.ndarray]] = {}
     for b in blocks:
-        vals = lam_g[b.start:b.start + b.rows * len(b.at)].reshape(len(b.at), b.rows)  # g is stacked column by column
+        vals = lam_g[b.start:b.stop].reshape(len(b.at), b.rows)  # g is stacked column by column
         out.setdefault(b.label, {}).update(zip(b.at, vals))
     return out
 
