@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from kafo_tuner.knee import KneeTrajectory
 from kafo_tuner.patterns import available_patterns
@@ -86,7 +86,17 @@ class SweepRequest(BaseModel):
         "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); or 'fine' "
                                "(every default interval halved: closer to the mesh-independent answer, several "
                                "minutes a setting).")
+    symmetric: bool = Field(False, description="Make each prediction's second half cycle the first one mirrored: "
+                                               "left and right measures equal. Needs one knee trajectory for both legs.")
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
+
+    @field_validator("symmetric")
+    @classmethod
+    def _symmetric_needs_one_trajectory(cls, value: bool, info: ValidationInfo) -> bool:
+        grid = info.data.get("grid")
+        if value and grid is not None and grid.per_leg:
+            raise ValueError("a mirrored gait takes one knee trajectory for both legs; drop grid.left")
+        return value
 
     @field_validator("pattern")
     @classmethod

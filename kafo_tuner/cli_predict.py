@@ -26,6 +26,8 @@ def register(sub) -> None:
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
                         "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "
                         "after a trapezoidal stage)")
+    p.add_argument("--symmetric", action="store_true",
+                   help="make the second half cycle the first one mirrored (left and right measures equal)")
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 
@@ -63,7 +65,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} on the {args.mesh} mesh "
         f"({args.collocation}) ...")
     pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log,
-                   collocation=args.collocation)
+                   collocation=args.collocation, symmetric=args.symmetric)
     stem = "locked" if knee is None else f"ka{knee.k_a:g}"
     pred.write_mot(out / f"{stem}_kinematics.mot")
     pred.write_sto(out / f"{stem}_ground_reactions.sto")

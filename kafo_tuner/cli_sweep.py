@@ -37,6 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern (default four_point_alternating)")
     p.add_argument("--mesh", default="default", choices=MESHES,
                    help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a setting)")
+    p.add_argument("--symmetric", action="store_true",
+                   help="each prediction's second half cycle mirrors its first (left and right measures equal)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
@@ -94,6 +96,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         request["left"] = {k: v for k, v in left.items() if v is not None}
     grid = SweepGrid.model_validate(request)
     require_valid(grid)
+    if args.symmetric and grid.per_leg:
+        raise ValueError("--symmetric takes one knee trajectory for both legs: drop the --left-* options")
     load_pattern(args.pattern)  # ValueError listing the known patterns
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
@@ -104,12 +108,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         os.environ["KAFO_CACHE_DIR"] = str(Path(args.cache_dir).expanduser())  # references and workers too
     store = ResultStore()
     runner = make_runner(args.workers, args.scheduler)
-    print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}, "
+    print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}"
+          + (", symmetric, " if args.symmetric else ", ")
           + (f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)")
           + f"; cache {store.root}", file=sys.stderr)
     try:
         result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
-                       runner=runner, store=store, thresholds=thresholds)
+                       runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric)
     finally:
         if hasattr(runner, "close"):
             runner.close()

@@ -25,6 +25,7 @@ import numpy as np
 from .contact import crutch_tip_force_function, foot_unit_force_function
 from .interpolation import hermite
 from .knee import DEFAULT_KNEE_CYCLE_S, KneeSetting, knee_for_side
+from .mirror import coordinate_mirror, grf_mirror, half_cycle_nodes
 from .model import CrutchModel, point_wrench
 from .patterns import CONTACTS, CrutchPattern
 
@@ -442,6 +443,7 @@ class ProblemSpec:
     tau_track: np.ndarray | None = None   # (N+1, 25)
     track_weights: np.ndarray | None = None  # (31,) for track_all
     collocation: str = "trapezoidal"      # or "hermite_simpson", "constant_rates"
+    symmetric: bool = False               # the second half cycle mirrors the first (mirror.py)
 
 
 class CrutchOCP:
@@ -605,6 +607,8 @@ class CrutchOCP:
             if name == "q":
                 d = d - ca.DM(shift) * stride
             add(d / ca.DM(sc[name]), 0.0, 0.0, f"periodic {name}")
+        if self.spec.symmetric:
+            self._add_symmetry(add, phys, stride)
         T = ca.sum1(dur)
         self.T = T
         add(stride / T, (1 - b.speed_tolerance) * self.spec.speed_ref_m_s,
@@ -782,6 +786,35 @@ class CrutchOCP:
         vals = np.array(fn(x, self.p_value())).ravel()
         return dict(zip(self.cost_parts, vals))
 
+    def _add_symmetry(self, add, phys: Mapping[str, ca.MX], stride: ca.MX) -> None:
+        """Half-cycle periodicity: node N/2 is node 0 mirrored (mirror.py) and advanced by half the stride,
+        and a segment of the second half lasts as long as its mirror. With the full-cycle periodicity,
+        the second half then starts and ends at the first half's boundary values mirrored; its own
+        dynamics and constraints are the first half's mirrored, so both halves solve the same problem.
+        (Mirroring every node instead makes the second half's defects redundant: more equalities than
+        variables, which IPOPT refuses.)"""
+        h = self.half_cycle = half_cycle_nodes(self.spec.mesh)
+        perm, sign = coordinate_mirror(self.model.coordinates)
+        free = list(self.free)
+        if any(perm[i] not in free for i in free):
+            raise ValueError("a prescribed coordinate mirrors a free one")
+        fperm = np.array([free.index(perm[i]) for i in free])
+        fsign = sign[self.free]
+        tperm, tsign = perm[6:] - 6, sign[6:]  # joint torques: every coordinate after the pelvis' six
+        gperm, gsign = grf_mirror(GRF_SLICES)
+        maps = {"q": (fperm, fsign), "qd": (fperm, fsign), "qdd": (fperm, fsign), "tau": (tperm, tsign),
+                "grf": (gperm, gsign), "jerk": (fperm, fsign), "taud": (tperm, tsign)}
+        tx = free.index(self.model.coordinates.index("pelvis_tx"))
+        for name, (pm, sg) in maps.items():
+            M = np.zeros((len(pm), len(pm)))
+            M[np.arange(len(pm)), pm] = sg
+            d = phys[name][:, h] - ca.DM(M) @ phys[name][:, 0]
+            if name == "q":
+                d[tx] = d[tx] - stride / 2
+            add(d / ca.DM(self.var_scale[name]), 0.0, 0.0, f"mirror {name}")
+        k = len(self.spec.mesh.segments) // 2
+        add(self.dur[k:] - self.dur[:k], 0.0, 0.0, "mirror durations")
+
     def set_term_scales(self, scales: dict[str, float], floor: float = 1e-8) -> None:
         """Divide every cost term by its scale (terms of similar magnitude, as in the study)."""
         self.term_scales = {t: max(abs(scales.get(t, 1.0)), floor) for t in self.term_names}
@@ -792,7 +825,8 @@ class CrutchOCP:
         ql, qu = np.repeat(b.q_lower[sf][:, None], N + 1, axis=1), np.repeat(b.q_upper[sf][:, None], N + 1, axis=1)
         free_names = [self.model.coordinates[i] for i in sf]
         # fix the pelvis' forward and lateral position at the cycle start (translation invariance)
-        for name in ("pelvis_tx", "pelvis_tz"):
+        # (with a mirrored half cycle the plane z = 0 is the mirror plane, which already fixes the lateral position)
+        for name in ("pelvis_tx",) if self.spec.symmetric else ("pelvis_tx", "pelvis_tz"):
             i = free_names.index(name)
             ql[i, 0] = qu[i, 0] = 0.0
         gl, gu = self.grf_bounds

@@ -16,6 +16,7 @@ import pinocchio as pin
 from .contact import crutch_tip_force, foot_unit_force
 from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
 from .measures import measures_between_nodes
+from .mirror import halves_gap_rad
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
@@ -59,7 +60,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             pattern: str = "four_point_alternating", warm_start: Prediction | None = None, mesh: str = "default",
             progress: ProgressFn | None = None, cost: Mapping[str, float] | None = None,
             reference: ReferenceCycle | None = None, log: Callable[[str], None] = lambda s: None,
-            ipopt_options: dict | None = None, collocation: str = "trapezoidal") -> Prediction:
+            ipopt_options: dict | None = None, collocation: str = "trapezoidal",
+            symmetric: bool = False) -> Prediction:
     """Predict one gait cycle; ``knee=None`` is the locked knee. Never raises for a solver failure.
 
     ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
@@ -73,6 +75,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ``"very_fine"``) continues from a solution on the coarser one: the locked knee from the coarser
     mesh's locked knee, a knee setting from this mesh's locked knee. Earlier solves are listed in
     ``extra["stages"]`` (with their measures) and counted in ``iterations`` and ``solve_time_s``.
+    ``symmetric=True`` makes the second half cycle the first one mirrored (``mirror.py``): one knee
+    setting for both legs, and the left and right measures equal.
     """
     device = device or Device()
     staged = None  # the earlier solve this prediction continues from; its work counts as this prediction's
@@ -84,14 +88,14 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         start_mesh = coarser if is_locked_setting(knee) else mesh
         log(f"predict: {mesh} mesh, first the locked knee on the {start_mesh} mesh to start from")
         warm_start = predict(subject, device, None, pattern, None, start_mesh, progress, cost, reference, log,
-                             ipopt_options, collocation)
+                             ipopt_options, collocation, symmetric)
         staged = warm_start
     if collocation == "constant_rates" and (warm_start is None or warm_start.extra.get("collocation") != collocation):
         # the midpoint contact constraints from a start of nodes only made IPOPT diverge (locked knee from the
         # reference, default mesh); from a trapezoidal solution of the same problem it converges
         log("predict: constant rates, stage 1: a trapezoidal solution to start from")
         warm_start = predict(subject, device, knee, pattern, warm_start, mesh, progress, cost, reference, log,
-                             ipopt_options, "trapezoidal")
+                             ipopt_options, "trapezoidal", symmetric)
         staged = warm_start  # the trapezoidal solve already counts any stage before it
     pat = load_pattern(pattern)
     model = build_model(subject, device)
@@ -103,7 +107,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     limits = hip_limits(ref, subject.hip_capacity)
     bounds = default_bounds(model, device.knee_motor_peak_torque_nm, limits)
     spec = ProblemSpec(problem_mesh, knee, bounds, targets.speed_m_s, targets.stride_m,
-                       cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None, collocation=collocation)
+                       cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None, collocation=collocation,
+                       symmetric=symmetric)
     locked_mesh = build_mesh(pat, ref.cycle_s, None, mesh)
     ref_on_mesh = resample(ref.guess, ref_mesh, locked_mesh)
     if collocation == "constant_rates":  # the reference was solved with trapezoidal rates
@@ -133,7 +138,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             # Trapezoidal starts are interpolated, and there IPOPT's standard start did better.
             ipopt_options = {**REFINE_START, **(ipopt_options or {})}
     out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
-    refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation) else None
+    refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation, symmetric) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
         retry = _retry_with_coarse_multipliers(refined_from, out, model, spec, pat, ref.cycle_s, ocp, nodes, x0,
@@ -152,6 +157,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         if result.extra["refinement"]["left_coarser_optimum"]:
             log(f"predict: warning: the {mesh}-mesh solution is a worse optimum than the {refined_from.mesh} mesh's "
                 f"(objective {100 * result.extra['refinement']['objective_rise']:+.0f} %)")
+    if symmetric:
+        result.extra["mirror_gap_rad"] = halves_gap_rad(result.q, ocp.half_cycle)
     if staged is not None:  # the work of every stage is the prediction's
         result.extra["stages"] = stage_records(staged)
         result.iterations += staged.iterations
@@ -191,9 +198,12 @@ def _halved_multipliers(coarse: Prediction, model: CrutchModel, spec: ProblemSpe
         return None, None
 
 
-def _is_refinement(warm_start: Prediction | None, knee: KneeSetting, mesh: str, collocation: str) -> bool:
+def _is_refinement(warm_start: Prediction | None, knee: KneeSetting, mesh: str, collocation: str,
+                   symmetric: bool = False) -> bool:
     """True when the start is a converged solution of this same problem on another mesh."""
     if warm_start is None or warm_start.mesh == mesh or not warm_start.converged:
+        return False
+    if bool(warm_start.extra.get("symmetric", False)) != symmetric:
         return False
     same_knee = warm_start.knee == (None if knee is None else knee.model_dump())
     return same_knee and warm_start.extra.get("collocation", "trapezoidal") == collocation \
@@ -323,7 +333,7 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         stride_m=sol.stride_m, infeasible_reason=infeasible,
         extra={"jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
                "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales,
-               "collocation": ocp.spec.collocation,
+               "collocation": ocp.spec.collocation, "symmetric": ocp.spec.symmetric,
                "midpoints": None if sol.mid is None else {k: v.tolist() for k, v in sol.mid.items()},
                # IPOPT multipliers of the scaled problem: a neighbouring setting warm-starts from them
                "multipliers": {"lam_g": out.lam_g.tolist(), "lam_x": out.lam_x.tolist()}})

@@ -75,11 +75,15 @@ def _plain(value: Any) -> Any:
 
 
 def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
-                version: Mapping[str, str] | None = None) -> str:
-    """SHA-256 (hex) of everything that determines a prediction; ``knee=None`` is the locked knee."""
+                version: Mapping[str, str] | None = None, symmetric: bool = False) -> str:
+    """SHA-256 (hex) of everything that determines a prediction; ``knee=None`` is the locked knee.
+
+    ``symmetric`` enters the key only when set, so the keys of earlier (full-cycle) predictions stand."""
     payload = {"schema": KEY_SCHEMA, "subject": _plain(subject), "device": _plain(device),
                "knee": _plain(knee), "pattern": pattern, "mesh": mesh,
                "version": dict(version if version is not None else engine_version())}
+    if symmetric:
+        payload["symmetric"] = True
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 

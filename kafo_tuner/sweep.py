@@ -44,6 +44,10 @@ BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
 KNEE_DEFAULTS: dict[str, float] = {"k_a": 30.0, **{p: float(KneeTrajectory.model_fields[p].default)
                                                    for p in ("k_s", "k_w", "t_c")}}
+# A symmetric prediction whose halves part by more than this (deg) is flagged. Only their boundary values
+# are mirrored; where the halves agreed, they did within 0.15 deg (IPOPT tolerance 1e-4, coarse mesh).
+MIRROR_GAP_WARN_DEG = 2.0
+
 # Distances between settings (for choosing warm starts) in these units of each parameter.
 _DISTANCE_SCALE = {"k_a": 10.0, "k_s": 0.1, "k_w": 0.1, "t_c": 0.1}
 _UNITS = {"k_a": "deg", "k_s": "", "k_w": "", "t_c": "s"}
@@ -258,7 +262,8 @@ class SweepWarning(BaseModel):
     """A finding the physiotherapist must see next to the setting."""
 
     code: Literal["invalid_setting", "solve_failed", "not_converged", "infeasible", "check_failed",
-                  "motor_at_limit", "low_clearance", "baseline_unavailable", "left_coarser_optimum"]
+                  "motor_at_limit", "low_clearance", "baseline_unavailable", "left_coarser_optimum",
+                  "halves_differ"]
     message: str
 
 
@@ -317,6 +322,7 @@ class SweepResult(BaseModel):
     version: dict[str, str]
     wall_time_s: float
     cancelled: bool = False
+    symmetric: bool = False  # every prediction's second half cycle mirrors its first
 
     def find(self, label: str | int) -> SettingResult:
         """The baseline ('locked'/'baseline') or a setting by grid index (int or digit string)."""
@@ -379,7 +385,7 @@ def solve_request(payload: Mapping[str, Any],
         knee = knee_setting_from_dict(payload.get("knee"))
         warm = Prediction.from_dict(payload["warm_start"]) if payload.get("warm_start") else None
         pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
-                       mesh=payload["mesh"], progress=progress)
+                       mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)))
         return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
     except Exception as exc:  # reported per setting, the sweep goes on
         if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):
@@ -526,6 +532,11 @@ def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
         out.append(SweepWarning(code="left_coarser_optimum", message=(
             f"refined from the {refined['from_mesh']} mesh, the solver settled in a worse optimum (objective "
             f"{100 * refined['objective_rise']:+.0f} %): compare with the {refined['from_mesh']}-mesh prediction")))
+    gap = (_get(pred, "extra") or {}).get("mirror_gap_rad")
+    if gap is not None and math.degrees(gap) > MIRROR_GAP_WARN_DEG:
+        out.append(SweepWarning(code="halves_differ", message=(
+            f"symmetric gait, but the second half cycle departs from the first mirrored by up to "
+            f"{math.degrees(gap):.1f} deg: left and right measures may differ")))
     peak, limit = _get(pred, "knee_peak_torque_nm"), _get(pred, "knee_torque_limit_nm")
     if peak is not None and limit:
         if peak >= th.motor_limit_fraction * limit:
@@ -686,7 +697,8 @@ def sweep(subject: Subject, device: Device | None = None,
           mesh: str = "default", *, progress: Callable[[SweepEvent], None] | None = None,
           runner: Runner | None = None, store: ResultStore | str | os.PathLike[str] | None = None,
           thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
-          abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False) -> SweepResult:
+          abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False,
+          symmetric: bool = False) -> SweepResult:
     """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
 
     ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``),
@@ -695,7 +707,8 @@ def sweep(subject: Subject, device: Device | None = None,
     predictions; when it returns True the sweep returns at once with ``cancelled=True``: it creates
     ``abort_marker`` (solves running on this machine stop at their next iteration where the solver
     allows it: IPOPT stops at the iteration the marker is seen) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
-    only for a runner that no other sweep shares).
+    only for a runner that no other sweep shares). ``symmetric`` solves every prediction with the second
+    half cycle mirroring the first (one trajectory for both legs; ``predict``).
     """
     started = time.perf_counter()
     device = device or Device()
@@ -703,6 +716,8 @@ def sweep(subject: Subject, device: Device | None = None,
         raise ValueError(f"unknown mesh {mesh!r}; use one of {', '.join(MESHES)}")
     grid = SweepGrid.model_validate(grid if grid is not None else {"k_a": [20, 30, 40, 50]}) \
         if not isinstance(grid, SweepGrid) else grid
+    if symmetric and grid.per_leg:
+        raise ValueError("a symmetric gait takes one knee trajectory for both legs: drop the left sub-grid")
     thresholds = thresholds or Thresholds()
     store = store if isinstance(store, ResultStore) else ResultStore(store)
     runner = runner or InlineRunner()
@@ -714,7 +729,7 @@ def sweep(subject: Subject, device: Device | None = None,
     baseline_pred: Any = None
     baseline_result: SettingResult | None = None
     base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),
-                    "pattern": pattern, "mesh": mesh}
+                    "pattern": pattern, "mesh": mesh, "symmetric": symmetric}
     marker = str(abort_marker) if abort_marker is not None else None
 
     def emit(event: SweepEvent) -> None:
@@ -758,7 +773,7 @@ def sweep(subject: Subject, device: Device | None = None,
 
     def launch(plan: PlannedSetting | None) -> None:
         knee = None if plan is None else plan.knee
-        key = request_key(subject, device, knee, pattern, mesh, version)
+        key = request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric)
         label = BASELINE_LABEL if plan is None else plan.label
         stored = store.get_prediction_dict(key)
         if stored is not None:
@@ -818,7 +833,7 @@ def sweep(subject: Subject, device: Device | None = None,
     return SweepResult(subject=subject, device=device, pattern=pattern, mesh=mesh, grid=grid.values(),
                        swept=grid.swept, thresholds=thresholds, baseline=baseline_result, settings=settings,
                        recommendation=recommend(baseline_result, settings, thresholds), version=dict(version),
-                       wall_time_s=time.perf_counter() - started, cancelled=cancelled)
+                       wall_time_s=time.perf_counter() - started, cancelled=cancelled, symmetric=symmetric)
 
 
 # ============================================================================ table export

@@ -89,6 +89,8 @@ BAD = [
      ["grid"], f"at most {MAX_SETTINGS}"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "pattern": "moonwalk"}, ["pattern"], "unknown crutch pattern"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "ultra"}, ["mesh"], "'coarse' or 'fine'"),
+    ({"subject": SCI, "grid": {"k_a": [30], "left": {"k_a": [20]}}, "symmetric": True}, ["symmetric"],
+     "one knee trajectory for both legs"),
     ({"grid": {"k_a": [30]}}, ["subject"], "Field required"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "colour": "red"}, ["colour"], "Extra inputs"),
 ]

@@ -33,6 +33,7 @@ pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (test
     ([*SUBJECT, "--ka", "30", "--left-ka", "30", "--left-ks", "3"], "left leg"),
     ([*SUBJECT, "--ka", "30", "--pattern", "hop"], "unknown crutch pattern 'hop'"),
     ([*SUBJECT, "--ka", "30", "--workers", "0"], "--workers 0"),
+    ([*SUBJECT, "--ka", "30", "--left-ka", "20", "--symmetric"], "one knee trajectory for both legs"),
     ([*SUBJECT, "--ka", *[str(v) for v in range(7)], "--tc", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"],
      "at most 48"),
 ])

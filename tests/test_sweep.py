@@ -122,9 +122,20 @@ def test_request_key_depends_on_everything_that_determines_a_prediction():
                 request_key(s, d, None, "four_point_alternating", "coarse"),
                 request_key(s, d, k, "two_point", "coarse"),
                 request_key(s, d, k, "four_point_alternating", "default"),
-                request_key(s, d, k, "four_point_alternating", "coarse", {**engine_version(), "formulation": "x"})]
+                request_key(s, d, k, "four_point_alternating", "coarse", {**engine_version(), "formulation": "x"}),
+                request_key(s, d, k, "four_point_alternating", "coarse", symmetric=True)]
     assert len({base, *variants}) == len(variants) + 1
+    # a full-cycle request keeps the key it had before the symmetric option existed
+    assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False)
     assert {"package", "formulation", "code", "data"} <= set(engine_version())
+
+
+def test_symmetric_sweep_refuses_a_trajectory_per_leg():
+    from kafo_tuner.sweep import sweep
+
+    with pytest.raises(ValueError, match="one knee trajectory for both legs"):
+        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30], "left": {"k_a": [20]}},
+              symmetric=True)
 
 
 def test_result_store_round_trip_is_atomic(tmp_path):
