@@ -777,7 +777,7 @@ class CrutchOCP:
         m = self.model
         segs = tuple((seg.n, tuple(sorted(seg.stance.items())), seg.knee_side) for seg in self.spec.mesh.segments)
         return repr((m.subject.model_dump_json(), m.device.model_dump_json(), segs, self.term_names,
-                     self.spec.collocation,
+                     self.spec.collocation, self.spec.symmetric,
                      None if self.spec.track_weights is None else tuple(np.round(self.spec.track_weights, 12))))
 
     def term_values(self, x: np.ndarray) -> dict[str, float]:

@@ -83,6 +83,20 @@ def test_mesh_halves_mirror_only_for_one_setting_on_both_legs():
         half_cycle_nodes(build_mesh(pat, 4.0, PerLegKnee(right=KneeTrajectory(k_a=30), left=None), "coarse"))
 
 
+def test_symmetric_problem_has_its_own_solver(sci_model):
+    """Solvers are cached by structure: the mirrored rows must give another key (and 1 row per mirrored value)."""
+    from dataclasses import replace
+
+    from kafo_tuner.ocp import CrutchOCP, ProblemSpec, default_bounds
+
+    mesh = build_mesh(load_pattern("four_point_alternating"), 4.0, None, "coarse")
+    spec = ProblemSpec(mesh, None, default_bounds(sci_model, 34.0), 0.1, 0.4)
+    full, sym = CrutchOCP(sci_model, spec), CrutchOCP(sci_model, replace(spec, symmetric=True))
+    assert full.structure_key() != sym.structure_key()
+    per_node = 3 * 29 + 29 + 2 * 25 + 18  # q, qd, qdd, jerk of the free coordinates; tau, taud; ground reactions
+    assert sym.g.shape[0] - full.g.shape[0] == per_node + len(mesh.segments) // 2
+
+
 @pytest.fixture(scope="module")
 def symmetric_locked(sci_subject):
     return predict(sci_subject, mesh="coarse", symmetric=True)
