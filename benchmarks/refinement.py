@@ -12,7 +12,9 @@ With ``--from-locked`` the locked knee is the one refined, and k_a is solved on 
 mesh's locked knee (what a sweep does on that mesh); it also prints the sweep's score on each mesh.
 
 Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--from-locked]
-     [--collocation constant_rates] [--tol 1e-8] [--start solution.json] [--save-dir DIR]
+     [--collocation constant_rates] [--tol 1e-8] [--symmetric] [--start solution.json] [--save-dir DIR]
+     (the mesh study of README's Known limitations (4): --from-locked --symmetric --tol 1e-8 with
+     --meshes default,fine and --meshes dense_support,dense_support_fine)
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ def main() -> None:
     ap.add_argument("--from-locked", action="store_true",
                     help="refine the locked knee along the meshes and solve k_a on each mesh from that mesh's "
                          "locked knee, as a sweep would (default: refine the k_a solution itself)")
+    ap.add_argument("--symmetric", action="store_true", help="the second half cycle mirrors the first (predict)")
     ap.add_argument("--save-dir", type=Path, default=None, help="write each step's prediction there as JSON")
     args = ap.parse_args()
     meshes = args.meshes.split(",")
@@ -91,7 +94,7 @@ def main() -> None:
     def solve(mesh: str, warm: Prediction | None, setting, name: str) -> Prediction:
         t0 = time.perf_counter()
         p = predict(subject, knee=setting, mesh=mesh, warm_start=warm, progress=_progress(name),
-                    collocation=args.collocation, ipopt_options=opts)
+                    collocation=args.collocation, ipopt_options=opts, symmetric=args.symmetric)
         print(_row(name, p, time.perf_counter() - t0), flush=True)
         return p
 
@@ -108,7 +111,7 @@ def main() -> None:
 
     protocol = "k_a from each mesh's locked knee" if args.from_locked else "the solution refined"
     print(f"k_a = {args.ka:g} deg, collocation {args.collocation}, meshes {' -> '.join(meshes)}, "
-          f"tol {args.tol or 1e-4:g}, {protocol}")
+          f"tol {args.tol or 1e-4:g}, {protocol}" + (", symmetric" if args.symmetric else ""))
     locked_steps: list[tuple[str, Prediction]] = []
     if knee is None:
         steps = chain(None, start, "locked")

@@ -19,9 +19,11 @@ def register(sub) -> None:
     k.add_argument("--kw", type=float, default=None, help="peak width (default: device default)")
     k.add_argument("--tc", type=float, default=None, help="flexion-extension duration, s")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern name")
-    p.add_argument("--mesh", default="default", choices=("coarse", "default", "fine", "very_fine"),
-                   help="collocation mesh (fine halves every interval of default; very_fine, for "
-                        "mesh studies, halves fine)")
+    p.add_argument("--mesh", default="default",
+                   choices=("coarse", "default", "fine", "very_fine", "dense_support", "dense_support_fine"),
+                   help="collocation mesh (fine halves every interval of default; for mesh studies: very_fine "
+                        "halves fine, dense_support doubles default's intervals per double support, "
+                        "dense_support_fine halves dense_support)")
     p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
                         "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "

@@ -15,7 +15,8 @@ CYCLE_S = 4.3  # about the default SCI subject's reference cycle
 
 @pytest.mark.parametrize("knee", [None, KneeTrajectory(k_a=30), KneeTrajectory(k_a=40, t_c=0.5),
                                   PerLegKnee(right=KneeTrajectory(k_a=30), left=None)])
-@pytest.mark.parametrize("coarser, finer", [("default", "fine"), ("fine", "very_fine")])
+@pytest.mark.parametrize("coarser, finer", [("default", "fine"), ("fine", "very_fine"),
+                                            ("dense_support", "dense_support_fine")])
 def test_each_finer_mesh_halves_every_interval_of_the_one_before(knee, coarser, finer):
     default, fine = build_mesh(PATTERN, CYCLE_S, knee, coarser), build_mesh(PATTERN, CYCLE_S, knee, finer)
     assert [2 * s.n for s in default.segments] == [s.n for s in fine.segments]
@@ -45,3 +46,13 @@ def test_locked_knee_is_laid_out_like_the_default_trajectory(mesh):
     for lk, fx in zip(locked.segments, flexed.segments):
         if fx.knee_side:  # the knee cycle has t_c exactly when the knee moves, a free duration when locked
             assert fx.duration_bounds == (0.7, 0.7) and lk.duration_bounds[0] < lk.duration_bounds[1]
+
+
+def test_dense_support_mesh_is_default_with_twice_the_multiple_support_intervals():
+    """Only the phases with both feet and both crutches down get more intervals; the swings stay."""
+    for knee in (None, KneeTrajectory(k_a=30)):
+        default, dense = build_mesh(PATTERN, CYCLE_S, knee, "default"), build_mesh(PATTERN, CYCLE_S, knee, "dense_support")
+        factor = [2 if all(s.stance.values()) else 1 for s in default.segments]
+        assert [f * s.n for f, s in zip(factor, default.segments)] == [s.n for s in dense.segments]
+        assert sum(f == 2 for f in factor) == 4
+        assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in dense.segments]
