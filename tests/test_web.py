@@ -79,12 +79,6 @@ def test_form_shows_inline_validation(server, page):
     grid_err.wait_for(state="hidden")
     meshes = httpx.get(server.url + "/v1/health").json()["meshes"]  # the form offers exactly what the API accepts
     assert page.eval_on_selector_all("#mesh option", "els => els.map(e => e.value)") == meshes
-    # the symmetric option: off by default, sent as the API's field when ticked, and accepted by the server
-    assert page.evaluate("buildRequest().body.symmetric") is False
-    page.check("#symmetric")
-    body = page.evaluate("buildRequest().body")
-    assert body["symmetric"] is True
-    assert httpx.post(server.url + "/v1/sweeps/validate", json=body).status_code == 200
 
 
 @pytest.mark.slow  # a real sweep: slow tier

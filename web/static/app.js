@@ -47,15 +47,14 @@ function buildRequest() {
   if (grid.t_c && grid.t_c.some((v) => !(v > 0 && v <= 3))) errors.t_c = "Flexion–extension time must be more than 0 s and at most 3 s.";
   const n = Object.values(grid).reduce((acc, v) => acc * (v.length || 0), 1);
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
-  return { body: { subject, device, grid, pattern: val("pattern"), mesh: val("mesh"), symmetric: $("symmetric").checked },
-           errors, n };
+  return { body: { subject, device, grid, pattern: val("pattern"), mesh: val("mesh") }, errors, n };
 }
 
 // ------------------------------------------------------------------ inline messages
 const FIELD_OF = { "subject.mass_kg": "mass_kg", "subject.height_m": "height_m", "subject.sex": "sex",
   "subject.hip_capacity": "hip_capacity", "device.knee_motor_peak_torque_nm": "motor_limit",
   "device.crutch_length_m": "crutch_length", "grid.k_a": "k_a", "grid.k_s": "k_s", "grid.k_w": "k_w",
-  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", mesh: "mesh", symmetric: "symmetric" };
+  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", mesh: "mesh" };
 
 function showErrors(errors) {
   document.querySelectorAll("p.error[data-for]").forEach((p) => {
