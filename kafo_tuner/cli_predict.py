@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--mesh", default="default",
                    choices=("coarse", "default", "fine", "very_fine", "dense_support", "dense_support_fine"),
                    help="collocation mesh (fine halves every interval of default; for mesh studies: very_fine "
-                        "halves fine, dense_support doubles default's intervals per double support, "
+                        "halves fine, dense_support doubles default's intervals per multiple support, "
                         "dense_support_fine halves dense_support)")
     p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "

@@ -69,7 +69,6 @@ def half_cycle_nodes(mesh: Any) -> int:
     return sum(s.n for s in segs[:half])
 
 
-
 def halves_gap_rad(q: np.ndarray, half: int) -> float:
     """Largest difference (rad) of a rotational coordinate between the second half cycle and the first
     mirrored. Only the boundary values are constrained, so the halves may part at another optimum."""

@@ -106,7 +106,7 @@ class RowBlock:
 
 # intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
 # "dense_support" (and its halving) are for mesh studies: the default mesh's swings with twice its intervals
-# per double support, which is where the default mesh's stride and cadence differ from the fine mesh's
+# per multiple support (both feet and both crutches down), which is where the default mesh's stride and cadence differ from the fine mesh's
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 4), "dense_support_fine": (20, 8)}
 # this mesh is that mesh with every interval cut in two

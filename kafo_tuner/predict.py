@@ -75,8 +75,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ``"very_fine"``) continues from a solution on the coarser one: the locked knee from the coarser
     mesh's locked knee, a knee setting from this mesh's locked knee. Earlier solves are listed in
     ``extra["stages"]`` (with their measures) and counted in ``iterations`` and ``solve_time_s``.
-    ``symmetric=True`` makes the second half cycle the first one mirrored (``mirror.py``): one knee
-    setting for both legs, and the left and right measures equal.
+    ``symmetric=True`` starts the second half cycle at the first one's start mirrored (``mirror.py``):
+    one knee setting for both legs; how far the halves still part is ``extra["mirror_gap_rad"]``.
     """
     device = device or Device()
     staged = None  # the earlier solve this prediction continues from; its work counts as this prediction's
