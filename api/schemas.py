@@ -86,8 +86,9 @@ class SweepRequest(BaseModel):
         "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); or 'fine' "
                                "(every default interval halved: closer to the mesh-independent answer, several "
                                "minutes a setting).")
-    symmetric: bool = Field(False, description="Make each prediction's second half cycle the first one mirrored: "
-                                               "left and right measures equal. Needs one knee trajectory for both legs.")
+    symmetric: bool = Field(False, description="Solve each prediction's first half cycle only; the second is its "
+                                               "mirror image, so left and right measures are equal. Needs one knee "
+                                               "trajectory for both legs.")
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
 
     @field_validator("symmetric")

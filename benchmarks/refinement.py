@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--from-locked", action="store_true",
                     help="refine the locked knee along the meshes and solve k_a on each mesh from that mesh's "
                          "locked knee, as a sweep would (default: refine the k_a solution itself)")
-    ap.add_argument("--symmetric", action="store_true", help="the second half cycle mirrors the first (predict)")
+    ap.add_argument("--symmetric", action="store_true", help="solve half the cycle, the other half its mirror image (predict)")
     ap.add_argument("--save-dir", type=Path, default=None, help="write each step's prediction there as JSON")
     args = ap.parse_args()
     meshes = args.meshes.split(",")

@@ -29,7 +29,7 @@ def register(sub) -> None:
                         "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "
                         "after a trapezoidal stage)")
     p.add_argument("--symmetric", action="store_true",
-                   help="make the second half cycle the first one mirrored (left and right measures equal)")
+                   help="solve half the cycle; the other half is its mirror image (left and right measures equal)")
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 

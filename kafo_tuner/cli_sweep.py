@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mesh", default="default", choices=MESHES,
                    help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a setting)")
     p.add_argument("--symmetric", action="store_true",
-                   help="each prediction's second half cycle mirrors its first (left and right measures equal)")
+                   help="solve half of each cycle; the other half is its mirror image (left and right measures equal)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")

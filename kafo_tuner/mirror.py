@@ -68,12 +68,3 @@ def half_cycle_nodes(mesh: Any) -> int:
                              "settings differ between the legs, so the gait cannot be symmetric")
     return sum(s.n for s in segs[:half])
 
-
-def halves_gap_rad(q: np.ndarray, half: int) -> float:
-    """Largest difference (rad) of a rotational coordinate between the second half cycle and the first
-    mirrored. Only the boundary values are constrained, so the halves may part at another optimum."""
-    perm, sign = coordinate_mirror()
-    later = np.asarray(q, float)[half:2 * half]
-    mirrored = sign * np.asarray(q, float)[:half][:, perm]
-    rotational = [i for i, c in enumerate(COORDINATES) if c not in ("pelvis_tx", "pelvis_ty", "pelvis_tz")]
-    return float(np.abs(later - mirrored)[:, rotational].max())

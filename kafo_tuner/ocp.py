@@ -25,7 +25,7 @@ import numpy as np
 from .contact import crutch_tip_force_function, foot_unit_force_function
 from .interpolation import hermite
 from .knee import DEFAULT_KNEE_CYCLE_S, KneeSetting, knee_for_side
-from .mirror import coordinate_mirror, grf_mirror, half_cycle_nodes
+from .mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
 from .model import CrutchModel, point_wrench
 from .patterns import CONTACTS, CrutchPattern
 
@@ -447,7 +447,7 @@ class ProblemSpec:
     tau_track: np.ndarray | None = None   # (N+1, 25)
     track_weights: np.ndarray | None = None  # (31,) for track_all
     collocation: str = "trapezoidal"      # or "hermite_simpson", "constant_rates"
-    symmetric: bool = False               # the second half cycle mirrors the first (mirror.py)
+    symmetric: bool = False               # solve the first half cycle only; the second is its mirror (mirror.py)
 
 
 class CrutchOCP:
@@ -463,14 +463,19 @@ class CrutchOCP:
         self.spec = spec
         self.nodes = nodes or NodeFunctions(model)
         self.scales = default_scales(model)
-        self.N = spec.mesh.n_intervals
+        # symmetric: only the first half cycle is a decision variable; the second is its mirror image
+        self.half_cycle = half_cycle_nodes(spec.mesh) if spec.symmetric else None
+        self.mesh = Mesh(spec.mesh.segments[:len(spec.mesh.segments) // 2]) if spec.symmetric else spec.mesh
+        self.N = self.mesh.n_intervals
         self.hs = spec.collocation == "hermite_simpson"
         # jerk and torque rate held over each interval, the chain q <- qd <- qdd <- jerk integrated exactly
         self.constant_rates = spec.collocation == "constant_rates"
         self.free = np.array([i for i, c in enumerate(model.coordinates) if c not in KNEES])
         self.knee_cols = np.array([model.coordinates.index(k) for k in KNEES])
-        self.knees = prescribed_knees(spec.mesh, spec.knee)
-        self.knees_mid = prescribed_knee_midpoints(spec.mesh, spec.knee)
+        self.knees = {k: v[:, :self.N + 1] for k, v in prescribed_knees(spec.mesh, spec.knee).items()}
+        self.knees_mid = {k: v[:, :self.N] for k, v in prescribed_knee_midpoints(spec.mesh, spec.knee).items()}
+        # stance at nodes 0..N; the last node starts the next half (its mirror) or the next cycle
+        self.node_stance = {c: spec.mesh.node_stance(c)[:self.N + 1] for c in CONTACTS}
         self._build()
 
     # ----- variable layout ---------------------------------------------------------------
@@ -482,7 +487,7 @@ class CrutchOCP:
         syms = {name: ca.MX.sym(name, n, N + 1) for name, n in blocks}
         # Hermite-Simpson: every interval's midpoint has its own states and controls (separated form)
         msyms = {name: ca.MX.sym(name + "_mid", n, N if self.hs else 0) for name, n in blocks}
-        nseg = len(self.spec.mesh.segments)
+        nseg = len(self.mesh.segments)
         dur = ca.MX.sym("durations", nseg)
         stride = ca.MX.sym("stride")
         self.x = ca.vertcat(*[ca.vec(syms[n]) for n, _ in blocks], *[ca.vec(msyms[n]) for n, _ in blocks], dur, stride)
@@ -532,8 +537,8 @@ class CrutchOCP:
             ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy() if np.ndim(hi) == 0 else np.asarray(hi, float).ravel())
 
         # collocation defects, scaled by the state's nominal value
-        seg_of = self.spec.mesh.segment_of_interval
-        h = ca.vertcat(*[dur[seg_of[k]] / self.spec.mesh.segments[seg_of[k]].n for k in range(N)]).T  # 1 x N
+        seg_of = self.mesh.segment_of_interval
+        h = ca.vertcat(*[dur[seg_of[k]] / self.mesh.segments[seg_of[k]].n for k in range(N)]).T  # 1 x N
         self.h = h
         if self.constant_rates:  # Taylor polynomials, exact for a jerk constant over the interval
             J, H = phys["jerk"][:, :N], ca.repmat(h, nf, 1)
@@ -561,15 +566,14 @@ class CrutchOCP:
             add(inv @ (X[:, 1:] - X[:, :-1] - H / 6 * (Xd[:, :-1] + 4 * Xdm + Xd[:, 1:])), 0.0, 0.0,
                 f"simpson:{state}", "interval")
 
-        # per-node model functions, mapped over nodes 0..N-1 (node N equals node 0 by periodicity)
+        # per-node model functions, mapped over nodes 0..N-1 (node N is node 0, or its mirror, by periodicity)
         nodes = self.nodes.eval.map(N, "serial")
         out = nodes(Q[:, :N], QD[:, :N], QDD[:, :N], TAU[:, :N], GRF[:, :N])
         (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, lateral, forward, costs) = out
         self.node_out = out
         b = self.spec.bounds
-        mesh = self.spec.mesh
-        stance = {c: mesh.node_stance(c)[:N] for c in CONTACTS}  # node k's stance is its interval's
-        grf_lo, grf_hi = self._grf_bounds(stance)
+        stance = {c: on[:N] for c, on in self.node_stance.items()}  # node k's stance is its interval's
+        grf_lo, grf_hi = self._grf_bounds()
         self.grf_bounds = (grf_lo, grf_hi)
         self._point_constraints(out, stance, add, where="node")
         mid_costs = None
@@ -582,16 +586,7 @@ class CrutchOCP:
         if self.constant_rates:
             self._midpoint_contact(phys, h, full, nodes, stance, add)
 
-        # no sliding: in each stance, the foot midpoint / crutch tip stays where it touched down
-        for row, c in enumerate(CONTACTS):
-            for run in _stance_runs(stance[c]):
-                anchor = run[0]
-                for j in run[1:]:
-                    wrapped = j < anchor  # after the cycle end: node j is node j + N, advanced by the stride
-                    dx = forward[row, j] + (stride if wrapped else 0) - forward[row, anchor]
-                    dz = lateral[row, j] - lateral[row, anchor]
-                    add(ca.vertcat(dx, dz), -b.stance_drift_m, b.stance_drift_m, f"drift {c}", "node", [j],
-                        per_length=True)
+        self._no_sliding(forward, lateral, stride, add)
         # no crossing: feet apart, crutch tips lateral to the feet
         add(lateral[0, :] - lateral[1, :], b.min_foot_width_m, np.inf, "feet apart", "node", per_length=True)
         add(lateral[2, :] - lateral[0, :], b.min_crutch_foot_width_m, np.inf, "right crutch out", "node",
@@ -601,21 +596,22 @@ class CrutchOCP:
         # symmetry of foot-crutch lateral distance at the cycle start
         add((lateral[2, 0] - lateral[0, 0]) - (lateral[1, 0] - lateral[3, 0]), 0.0, 0.0, "symmetry")
 
-        # periodicity (pelvis_tx advanced by the stride length)
+        # periodicity: node N is node 0 advanced by the stride (pelvis_tx), or, solving a half cycle,
+        # node 0 mirrored and advanced by half the stride
         tx = list(self.free).index(self.model.coordinates.index("pelvis_tx"))
         shift = np.zeros(nf)
-        shift[tx] = 1.0
+        shift[tx] = 0.5 if self.spec.symmetric else 1.0
+        maps = self._mirror_maps() if self.spec.symmetric else {}
         for name in ("q", "qd", "qdd", "tau", "grf", "jerk", "taud"):
             X = phys[name]
-            d = X[:, N] - X[:, 0]
+            d = X[:, N] - (ca.DM(maps[name]) @ X[:, 0] if maps else X[:, 0])
             if name == "q":
                 d = d - ca.DM(shift) * stride
             add(d / ca.DM(sc[name]), 0.0, 0.0, f"periodic {name}")
-        if self.spec.symmetric:
-            self._add_symmetry(add, phys, stride)
         T = ca.sum1(dur)
-        self.T = T
-        add(stride / T, (1 - b.speed_tolerance) * self.spec.speed_ref_m_s,
+        self.T = T  # of the span solved: the cost is its mean over it
+        cycle_s = 2 * T if self.spec.symmetric else T
+        add(stride / cycle_s, (1 - b.speed_tolerance) * self.spec.speed_ref_m_s,
             (1 + b.speed_tolerance) * self.spec.speed_ref_m_s, "speed")
 
         self.g = ca.vertcat(*g)
@@ -674,7 +670,7 @@ class CrutchOCP:
                 add(slip[slip_rows[c], st], -b.stance_slip_m_s, b.stance_slip_m_s, f"{tag}slip {c}", where, st,
                     per_length=True)
 
-    def _grf_bounds(self, stance) -> tuple[np.ndarray, np.ndarray]:
+    def _grf_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Ground-reaction control bounds (physical): zero in swing, normal force >= 0 in stance."""
         N = self.N
         big = 3.0 * self.model.body_weight_n
@@ -682,7 +678,7 @@ class CrutchOCP:
         hi = np.full((N_GRF, N + 1), big)
         for c in CONTACTS:
             rows = GRF_SLICES[c]
-            st = np.append(stance[c], stance[c][0])
+            st = self.node_stance[c]
             idx = np.arange(rows.start, rows.stop)
             lo[rows.start + 1, st] = 0.0       # vertical force pushes only
             lo[np.ix_(idx, ~st)] = 0.0
@@ -705,7 +701,8 @@ class CrutchOCP:
         self.p_qtrack = ca.MX.sym("q_track", 31, N + 1)
         self.p_tautrack = ca.MX.sym("tau_track", 25, N + 1)
         w_node = 0.5 * (ca.horzcat(h, 0) + ca.horzcat(0, h))  # 1 x (N+1) trapezoid weights
-        w_node = w_node[:, :N] + ca.horzcat(w_node[:, N], ca.MX.zeros(1, N - 1))  # node N folds onto node 0
+        # node N folds onto node 0 (for a half cycle, onto its mirror image: every term is mirror-invariant)
+        w_node = w_node[:, :N] + ca.horzcat(w_node[:, N], ca.MX.zeros(1, N - 1))
         nodes = {"costs": costs, "Q": self.Q[:, :N], "tau": self.phys["tau"][:, :N], "jerk": self.phys["jerk"][:, :N],
                  "taud": self.phys["taud"][:, :N], "q_track": self.p_qtrack[:, :N], "tau_track": self.p_tautrack[:, :N]}
         if mid_costs is not None:
@@ -790,14 +787,8 @@ class CrutchOCP:
         vals = np.array(fn(x, self.p_value())).ravel()
         return dict(zip(self.cost_parts, vals))
 
-    def _add_symmetry(self, add, phys: Mapping[str, ca.MX], stride: ca.MX) -> None:
-        """Half-cycle periodicity: node N/2 is node 0 mirrored (mirror.py) and advanced by half the stride,
-        and a segment of the second half lasts as long as its mirror. With the full-cycle periodicity,
-        the second half then starts and ends at the first half's boundary values mirrored; its own
-        dynamics and constraints are the first half's mirrored, so both halves solve the same problem.
-        (Mirroring every node instead makes the second half's defects redundant: more equalities than
-        variables, which IPOPT refuses.)"""
-        h = self.half_cycle = half_cycle_nodes(self.spec.mesh)
+    def _mirror_maps(self) -> dict[str, np.ndarray]:
+        """Per variable block, the matrix that mirrors one node's values left to right (mirror.py)."""
         perm, sign = coordinate_mirror(self.model.coordinates)
         free = list(self.free)
         if any(perm[i] not in free for i in free):
@@ -806,18 +797,45 @@ class CrutchOCP:
         fsign = sign[self.free]
         tperm, tsign = perm[6:] - 6, sign[6:]  # joint torques: every coordinate after the pelvis' six
         gperm, gsign = grf_mirror(GRF_SLICES)
-        maps = {"q": (fperm, fsign), "qd": (fperm, fsign), "qdd": (fperm, fsign), "tau": (tperm, tsign),
-                "grf": (gperm, gsign), "jerk": (fperm, fsign), "taud": (tperm, tsign)}
-        tx = free.index(self.model.coordinates.index("pelvis_tx"))
-        for name, (pm, sg) in maps.items():
+        out = {}
+        for name, (pm, sg) in {"q": (fperm, fsign), "qd": (fperm, fsign), "qdd": (fperm, fsign),
+                               "tau": (tperm, tsign), "grf": (gperm, gsign), "jerk": (fperm, fsign),
+                               "taud": (tperm, tsign)}.items():
             M = np.zeros((len(pm), len(pm)))
             M[np.arange(len(pm)), pm] = sg
-            d = phys[name][:, h] - ca.DM(M) @ phys[name][:, 0]
-            if name == "q":
-                d[tx] = d[tx] - stride / 2
-            add(d / ca.DM(self.var_scale[name]), 0.0, 0.0, f"mirror {name}")
-        k = len(self.spec.mesh.segments) // 2
-        add(self.dur[k:] - self.dur[:k], 0.0, 0.0, "mirror durations")
+            out[name] = M
+        return out
+
+    def _no_sliding(self, forward: ca.MX, lateral: ca.MX, stride: ca.MX, add) -> None:
+        """In each stance the foot midpoint / crutch tip stays (within the drift bound) where it touched down.
+
+        Runs are found on the whole cycle. Solving a half cycle, node j of the second half is node j - N
+        of the first with the other side's contact, mirrored (lateral position negated) and half a stride
+        on; a run is posed once, by the contact whose run starts in the first half.
+        """
+        N, b = self.N, self.spec.bounds
+        half = self.spec.symmetric
+        row = {c: i for i, c in enumerate(CONTACTS)}
+
+        def position(c: str, j: int) -> tuple[ca.MX, ca.MX, int]:
+            if j < N:
+                return forward[row[c], j], lateral[row[c], j], j
+            m = row[mirrored_name(c)]
+            return forward[m, j - N] + stride / 2, -lateral[m, j - N], j - N
+
+        for c in CONTACTS:
+            on = self.spec.mesh.node_stance(c)[:2 * N if half else N]
+            for run in _stance_runs(on):
+                anchor = run[0]
+                if anchor >= N:  # a second-half run: the mirrored contact's first-half run
+                    continue
+                x0, z0, _ = position(c, anchor)
+                for j in run[1:]:
+                    x, z, col = position(c, j)
+                    wrapped = j < anchor  # after the cycle end: node j is node j + 2N (or N), a stride on
+                    label = f"drift {c}" if j < N else f"drift {c} (mirrored)"
+                    add(ca.vertcat(x + (stride if wrapped else 0) - x0, z - z0), -b.stance_drift_m,
+                        b.stance_drift_m, label, "node", [col], per_length=True)
 
     def set_term_scales(self, scales: dict[str, float], floor: float = 1e-8) -> None:
         """Divide every cost term by its scale (terms of similar magnitude, as in the study)."""
@@ -845,7 +863,7 @@ class CrutchOCP:
                 s = self.var_scale[name][:, None]
                 for side, out in zip(limits[name], (lo, hi)):
                     out.append((np.broadcast_to(side, (n, ncol)) / s).ravel(order="F"))
-        segs = self.spec.mesh.segments
+        segs = self.mesh.segments
         lo.append(np.array([s.duration_bounds[0] for s in segs]))
         hi.append(np.array([s.duration_bounds[1] for s in segs]))
         lo.append(np.array([b.stride_bounds_m[0]]))
@@ -860,13 +878,16 @@ class CrutchOCP:
         return {n: values[n][:, sf] if n in ("q", "qd", "qdd", "jerk") else values[n] for n, _ in self.layout}
 
     def pack(self, guess: Guess) -> np.ndarray:
-        """Scaled decision vector from a physical guess (node rows; midpoints from ``guess.mid`` or its curves)."""
+        """Scaled decision vector from a physical guess (node rows; midpoints from ``guess.mid`` or its curves).
+
+        A whole-cycle guess for a half-cycle problem gives its first half."""
+        guess = self.first_half(guess)
         mats = self._free_columns(vars(guess))
         parts = [(mats[n].T / self.var_scale[n][:, None]).ravel(order="F") for n, _ in self.layout]
         if self.hs:
             mid = guess.mid
             if mid is None or mid["q"].shape[0] != self.N:
-                mid = hermite_midpoints(guess, self.spec.mesh.node_times(guess.durations))
+                mid = hermite_midpoints(guess, self.mesh.node_times(guess.durations))
             mats = self._free_columns(mid)
             parts += [(mats[n].T / self.var_scale[n][:, None]).ravel(order="F") for n, _ in self.layout]
         parts.append(np.asarray(guess.durations, float))
@@ -898,7 +919,41 @@ class CrutchOCP:
 
         nodes = read(N + 1, self.knees)
         mid = read(N, self.knees_mid) if self.hs else None
-        durations = x[k:k + len(self.spec.mesh.segments)]
+        durations = x[k:k + len(self.mesh.segments)]
         stride = float(x[-1])
         return Guess(nodes["q"], nodes["qd"], nodes["qdd"], nodes["tau"], nodes["grf"], nodes["jerk"], nodes["taud"],
                      durations, stride, mid)
+
+    # ----- half cycle <-> whole cycle -----------------------------------------------------
+    def first_half(self, guess: Guess) -> Guess:
+        """The nodes (and midpoints, durations) of the span this problem solves: all of a whole-cycle
+        guess, or of a half-cycle problem its first half."""
+        N, k = self.N, len(self.mesh.segments)
+        if not self.spec.symmetric or guess.q.shape[0] == N + 1:
+            return guess
+        rows = {n: getattr(guess, n)[:N + 1] for n in ("q", "qd", "qdd", "tau", "grf", "jerk", "taud")}
+        mid = None if guess.mid is None else {n: v[:N] for n, v in guess.mid.items()}
+        return Guess(**rows, durations=np.asarray(guess.durations, float)[:k], stride_m=guess.stride_m, mid=mid)
+
+    def whole_cycle(self, sol: Guess) -> Guess:
+        """The whole cycle of a solution: for a half-cycle problem, its second half is the first mirrored
+        (left and right swapped, mirror.py) and half a stride on; otherwise ``sol`` itself."""
+        if not self.spec.symmetric:
+            return sol
+        perm, sign = coordinate_mirror(self.model.coordinates)
+        gperm, gsign = grf_mirror(GRF_SLICES)
+        maps = {"q": (perm, sign), "qd": (perm, sign), "qdd": (perm, sign), "jerk": (perm, sign),
+                "tau": (perm[6:] - 6, sign[6:]), "taud": (perm[6:] - 6, sign[6:]), "grf": (gperm, gsign)}
+        tx = self.model.coordinates.index("pelvis_tx")
+
+        def mirrored(name: str, values: np.ndarray) -> np.ndarray:
+            pm, sg = maps[name]
+            out = sg * np.asarray(values, float)[:, pm]
+            if name == "q":
+                out[:, tx] += sol.stride_m / 2
+            return out
+
+        rows = {n: np.vstack([getattr(sol, n), mirrored(n, getattr(sol, n)[1:])]) for n in maps}
+        mid = None if sol.mid is None else {n: np.vstack([v, mirrored(n, v)]) for n, v in sol.mid.items()}
+        durations = np.concatenate([sol.durations, sol.durations])
+        return Guess(**rows, durations=durations, stride_m=sol.stride_m, mid=mid)

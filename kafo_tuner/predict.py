@@ -16,7 +16,6 @@ import pinocchio as pin
 from .contact import crutch_tip_force, foot_unit_force
 from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
 from .measures import measures_between_nodes
-from .mirror import halves_gap_rad
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
@@ -75,8 +74,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ``"very_fine"``) continues from a solution on the coarser one: the locked knee from the coarser
     mesh's locked knee, a knee setting from this mesh's locked knee. Earlier solves are listed in
     ``extra["stages"]`` (with their measures) and counted in ``iterations`` and ``solve_time_s``.
-    ``symmetric=True`` starts the second half cycle at the first one's start mirrored (``mirror.py``):
-    one knee setting for both legs; how far the halves still part is ``extra["mirror_gap_rad"]``.
+    ``symmetric=True`` solves the first half cycle only; the second is its mirror image (``mirror.py``),
+    so one knee setting serves both legs and the problem has half the size.
     """
     device = device or Device()
     staged = None  # the earlier solve this prediction continues from; its work counts as this prediction's
@@ -121,7 +120,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     locked_spec = ProblemSpec(locked_mesh, None, bounds, targets.speed_m_s,
                               targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track,
                               collocation=collocation)
-    locked = ocp if is_locked_setting(knee) else CrutchOCP(model, locked_spec, nodes)
+    # (a whole-cycle problem even for a half-cycle one: a symmetric objective is then the same cycle mean)
+    locked = ocp if is_locked_setting(knee) and not symmetric else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
     start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, ref.cycle_s, collocation)
@@ -146,7 +146,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     first = out
     if retry is not None and retry.converged and retry.objective < out.objective:
         out = retry
-    sol = ocp.unpack(out.x)
+    sol = ocp.whole_cycle(ocp.unpack(out.x))
     result = _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
     if retry is not None:  # both solves are this prediction's work
         other = retry if out is first else first
@@ -157,8 +157,6 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         if result.extra["refinement"]["left_coarser_optimum"]:
             log(f"predict: warning: the {mesh}-mesh solution is a worse optimum than the {refined_from.mesh} mesh's "
                 f"(objective {100 * result.extra['refinement']['objective_rise']:+.0f} %)")
-    if symmetric:
-        result.extra["mirror_gap_rad"] = halves_gap_rad(result.q, ocp.half_cycle)
     if staged is not None:  # the work of every stage is the prediction's
         result.extra["stages"] = stage_records(staged)
         result.iterations += staged.iterations
@@ -244,6 +242,8 @@ def _warm_multipliers(warm_start: Prediction | None, ocp: CrutchOCP, mesh_name: 
                       collocation: str) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The previous solution's IPOPT multipliers when it was solved on the same problem layout."""
     if warm_start is None or warm_start.mesh != mesh_name or not warm_start.converged:
+        return None, None
+    if bool(warm_start.extra.get("symmetric", False)) != ocp.spec.symmetric:
         return None, None
     if warm_start.extra.get("collocation", "trapezoidal") != collocation:
         return None, None
@@ -453,7 +453,7 @@ def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.n
     worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0, "knee_error_rad": 0.0,
              "swing_contact_force_n": 0.0}
     demand: dict[str, float] = {}
-    for k in range(ocp.N):
+    for k in range(len(time) - 1):  # node N is node 0 a cycle on
         err, tau = _point_errors(model, data, sol.q[k], sol.qd[k], sol.qdd[k], sol.tau[k], sol.grf[k],
                                  {c: stance[c][k] for c in CONTACTS})
         for name, value in err.items():

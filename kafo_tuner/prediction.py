@@ -136,7 +136,5 @@ class Prediction:
                 "crutch_peak_load_bw": round(self.crutch_peak_load_bw, 3),
                 "cycle_s": round(float(self.time[-1] - self.time[0]), 3), "stride_m": round(self.stride_m, 4),
                 "mesh": self.mesh, "collocation": self.extra.get("collocation", "trapezoidal"),
-                "symmetric": bool(self.extra.get("symmetric", False)),
-                "mirror_gap_deg": None if self.extra.get("mirror_gap_rad") is None
-                else round(float(np.degrees(self.extra["mirror_gap_rad"])), 3), "check": self.check,
+                "symmetric": bool(self.extra.get("symmetric", False)), "check": self.check,
                 "refinement": self.extra.get("refinement")}

@@ -44,10 +44,6 @@ BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
 KNEE_DEFAULTS: dict[str, float] = {"k_a": 30.0, **{p: float(KneeTrajectory.model_fields[p].default)
                                                    for p in ("k_s", "k_w", "t_c")}}
-# A symmetric prediction whose halves part by more than this (deg) is flagged. Only their boundary values
-# are mirrored; where the halves agreed, they did within 0.15 deg (IPOPT tolerance 1e-4, coarse mesh).
-MIRROR_GAP_WARN_DEG = 2.0
-
 # Distances between settings (for choosing warm starts) in these units of each parameter.
 _DISTANCE_SCALE = {"k_a": 10.0, "k_s": 0.1, "k_w": 0.1, "t_c": 0.1}
 _UNITS = {"k_a": "deg", "k_s": "", "k_w": "", "t_c": "s"}
@@ -262,8 +258,7 @@ class SweepWarning(BaseModel):
     """A finding the physiotherapist must see next to the setting."""
 
     code: Literal["invalid_setting", "solve_failed", "not_converged", "infeasible", "check_failed",
-                  "motor_at_limit", "low_clearance", "baseline_unavailable", "left_coarser_optimum",
-                  "halves_differ"]
+                  "motor_at_limit", "low_clearance", "baseline_unavailable", "left_coarser_optimum"]
     message: str
 
 
@@ -322,7 +317,7 @@ class SweepResult(BaseModel):
     version: dict[str, str]
     wall_time_s: float
     cancelled: bool = False
-    symmetric: bool = False  # every prediction's second half cycle mirrors its first
+    symmetric: bool = False  # every prediction solved over half the cycle, the other half its mirror image
 
     def find(self, label: str | int) -> SettingResult:
         """The baseline ('locked'/'baseline') or a setting by grid index (int or digit string)."""
@@ -532,11 +527,6 @@ def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
         out.append(SweepWarning(code="left_coarser_optimum", message=(
             f"refined from the {refined['from_mesh']} mesh, the solver settled in a worse optimum (objective "
             f"{100 * refined['objective_rise']:+.0f} %): compare with the {refined['from_mesh']}-mesh prediction")))
-    gap = (_get(pred, "extra") or {}).get("mirror_gap_rad")
-    if gap is not None and math.degrees(gap) > MIRROR_GAP_WARN_DEG:
-        out.append(SweepWarning(code="halves_differ", message=(
-            f"symmetric gait, but the second half cycle departs from the first mirrored by up to "
-            f"{math.degrees(gap):.1f} deg: left and right measures may differ")))
     peak, limit = _get(pred, "knee_peak_torque_nm"), _get(pred, "knee_torque_limit_nm")
     if peak is not None and limit:
         if peak >= th.motor_limit_fraction * limit:
@@ -707,8 +697,8 @@ def sweep(subject: Subject, device: Device | None = None,
     predictions; when it returns True the sweep returns at once with ``cancelled=True``: it creates
     ``abort_marker`` (solves running on this machine stop at their next iteration where the solver
     allows it: IPOPT stops at the iteration the marker is seen) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
-    only for a runner that no other sweep shares). ``symmetric`` solves every prediction with the second
-    half cycle mirroring the first (one trajectory for both legs; ``predict``).
+    only for a runner that no other sweep shares). ``symmetric`` solves every prediction over the first half
+    cycle, the second its mirror image (one trajectory for both legs; ``predict``).
     """
     started = time.perf_counter()
     device = device or Device()

@@ -15,7 +15,7 @@ import pytest
 from kafo_tuner import KneeTrajectory, PerLegKnee, predict
 from kafo_tuner.model import COORDINATES
 from kafo_tuner.mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
-from kafo_tuner.ocp import GRF_SLICES, build_mesh
+from kafo_tuner.ocp import GRF_SLICES, Guess, build_mesh
 from kafo_tuner.patterns import load_pattern
 
 S = np.diag([1.0, 1.0, -1.0])  # reflection through the plane z = 0
@@ -83,18 +83,70 @@ def test_mesh_halves_mirror_only_for_one_setting_on_both_legs():
         half_cycle_nodes(build_mesh(pat, 4.0, PerLegKnee(right=KneeTrajectory(k_a=30), left=None), "coarse"))
 
 
-def test_symmetric_problem_has_its_own_solver(sci_model):
-    """Solvers are cached by structure: the mirrored rows must give another key (and 1 row per mirrored value)."""
+def _coarse_problems(model):
+    """The coarse locked-knee problem over the whole cycle and over its first half (symmetric)."""
     from dataclasses import replace
 
     from kafo_tuner.ocp import CrutchOCP, ProblemSpec, default_bounds
 
     mesh = build_mesh(load_pattern("four_point_alternating"), 4.0, None, "coarse")
-    spec = ProblemSpec(mesh, None, default_bounds(sci_model, 34.0), 0.1, 0.4)
-    full, sym = CrutchOCP(sci_model, spec), CrutchOCP(sci_model, replace(spec, symmetric=True))
+    spec = ProblemSpec(mesh, None, default_bounds(model, 34.0), 0.1, 0.4)
+    return CrutchOCP(model, spec), CrutchOCP(model, replace(spec, symmetric=True))
+
+
+def test_symmetric_problem_solves_half_the_cycle_with_its_own_solver(sci_model):
+    """Solvers are cached by structure, so the half-cycle problem needs its own key; it has the nodes of
+    half the cycle (and one more), and the durations of half the segments."""
+    full, sym = _coarse_problems(sci_model)
     assert full.structure_key() != sym.structure_key()
     per_node = 3 * 29 + 29 + 2 * 25 + 18  # q, qd, qdd, jerk of the free coordinates; tau, taud; ground reactions
-    assert sym.g.shape[0] - full.g.shape[0] == per_node + len(mesh.segments) // 2
+    assert sym.N == full.N // 2
+    assert full.x.shape[0] == (full.N + 1) * per_node + 10 + 1
+    assert sym.x.shape[0] == (full.N // 2 + 1) * per_node + 5 + 1
+
+
+def test_half_cycle_problem_is_the_whole_cycle_problem_mirrored(sci_model):
+    """On any trajectory whose second half is its first mirrored, the half-cycle NLP has the whole-cycle
+    NLP's objective (the cycle mean) and the same constraint violations, each counted once instead of twice."""
+    import casadi as ca
+
+    full, sym = _coarse_problems(sci_model)
+    rng = np.random.default_rng(6)
+    n = sym.N + 1
+    perm, sign = coordinate_mirror()
+    gperm, gsign = grf_mirror(GRF_SLICES)
+    q = np.zeros((n, 31)) + rng.normal(0, 0.05, (n, 31))
+    q[:, COORDINATES.index("pelvis_ty")] += 0.95
+    q[:, COORDINATES.index("pelvis_tx")] = np.linspace(0.0, 0.2, n)
+    rows = {"q": q, "qd": rng.normal(0, 0.3, (n, 31)), "qdd": rng.normal(0, 1.0, (n, 31)),
+            "jerk": rng.normal(0, 5.0, (n, 31)), "tau": rng.normal(0, 10.0, (n, 25)),
+            "taud": rng.normal(0, 20.0, (n, 25)), "grf": np.abs(rng.normal(0, 100.0, (n, 18)))}
+    for name in ("q", "qd", "qdd", "jerk"):  # node N: node 0 mirrored (and half a stride on)
+        rows[name][-1] = sign * rows[name][0][perm]
+        rows[name][:, [COORDINATES.index("knee_angle_r"), COORDINATES.index("knee_angle_l")]] = 0.0
+    rows["q"][-1, COORDINATES.index("pelvis_tx")] += 0.2
+    rows["q"][[0, -1], COORDINATES.index("pelvis_tz")] = 0.0  # the whole-cycle problem pins it at node 0
+    for name in ("tau", "taud"):
+        rows[name][-1] = sign[6:] * rows[name][0][perm[6:] - 6]
+    lo, hi = sym.grf_bounds
+    rows["grf"] = np.clip(rows["grf"], lo.T, hi.T)
+    rows["grf"][-1] = gsign * rows["grf"][0][gperm]
+    half = Guess(**rows, durations=np.array([s.duration_guess for s in sym.mesh.segments]), stride_m=0.4)
+
+    def evaluate(ocp, guess):
+        x = ocp.pack(guess)
+        f, g = ca.Function("fg", [ocp.x, ocp.p], [ocp.f, ocp.g])(x, ocp.p_value())
+        g = np.asarray(g).ravel()
+        violation = np.maximum(np.maximum(ocp.lbg - g, g - ocp.ubg), 0.0)
+        per_point = sum(violation[b.start:b.stop].sum() for b in ocp.row_blocks if b.index is not None)
+        return float(f), violation.max(), per_point
+
+    f_full, worst_full, sum_full = evaluate(full, sym.whole_cycle(half))
+    f_half, worst_half, sum_half = evaluate(sym, half)
+    assert worst_half > 0.1  # a random trajectory: the comparison is not between zeros
+    assert f_half == pytest.approx(f_full, rel=1e-12)
+    assert worst_half == pytest.approx(worst_full, rel=1e-12)
+    assert 2 * sum_half == pytest.approx(sum_full, rel=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -103,51 +155,25 @@ def symmetric_locked(sci_subject):
 
 
 def test_symmetric_prediction_has_equal_sides(symmetric_locked):
+    """The whole cycle rebuilt from the half passes the independent check and has equal sides."""
     p = symmetric_locked
     assert p.converged and p.usable and p.check["passed"], p.summary()
     m = p.measures
-    assert m.foot_clearance_m.right == pytest.approx(m.foot_clearance_m.left, rel=1e-4)
-    assert m.hip_flexion_rom_deg.right == pytest.approx(m.hip_flexion_rom_deg.left, rel=1e-4)
-    assert p.summary()["symmetric"] is True and p.summary()["mirror_gap_deg"] < 0.5
+    assert m.foot_clearance_m.right == pytest.approx(m.foot_clearance_m.left, rel=1e-6)
+    assert m.hip_flexion_rom_deg.right == pytest.approx(m.hip_flexion_rom_deg.left, rel=1e-6)
+    assert p.summary()["symmetric"] is True
 
 
 def test_symmetric_prediction_repeats_mirrored_half_a_cycle_later(symmetric_locked):
-    """Half a cycle on, the pose and the ground reactions are the first half's, mirrored: exactly at the
-    half's first node (a constraint), within the solver's tolerance inside (only the boundary values are
-    mirrored; each half solves the other's problem mirrored). Measured at IPOPT's 1e-4: 2.5e-3 rad."""
+    """Half a cycle on, the pose and the ground reactions are the first half's, mirrored, and the cycle
+    closes: the last node is the first a stride on."""
     p = symmetric_locked
     h = (p.q.shape[0] - 1) // 2
     tx = COORDINATES.index("pelvis_tx")
     q_shift = _mirror(p.q[:h])
     q_shift[:, tx] += p.stride_m / 2
-    np.testing.assert_allclose(p.q[h], q_shift[0], atol=1e-6)
-    np.testing.assert_allclose(p.q[h:2 * h], q_shift, atol=0.01)
-    np.testing.assert_allclose(p.time[h] - p.time[0], (p.time[-1] - p.time[0]) / 2, rtol=1e-6)
-    weight = sum(p.grf["foot_r"][:, 1] + p.grf["foot_l"][:, 1] + p.grf["crutch_r"][:, 1] + p.grf["crutch_l"][:, 1]) / len(p.time)
+    np.testing.assert_allclose(p.q[h:2 * h], q_shift, atol=1e-12)
+    np.testing.assert_allclose(p.q[-1] - p.q[0], np.eye(31)[tx] * p.stride_m, atol=1e-6)
+    np.testing.assert_allclose(p.time[h] - p.time[0], (p.time[-1] - p.time[0]) / 2, rtol=1e-12)
     for a, b in (("foot_l", "foot_r"), ("crutch_r", "crutch_l")):
-        np.testing.assert_allclose(p.grf[a][h], p.grf[b][0] @ S, atol=1e-6 * weight)
-        np.testing.assert_allclose(p.grf[a][h:2 * h], p.grf[b][:h] @ S, atol=0.02 * weight)
-
-
-def test_halves_that_part_are_measured_and_flagged():
-    """mirror_gap_rad is the largest rotational difference between the halves; a sweep warns above 2 deg."""
-    from types import SimpleNamespace
-
-    from kafo_tuner.mirror import halves_gap_rad
-    from kafo_tuner.sweep import Thresholds, _warnings_for
-
-    rng = np.random.default_rng(5)
-    h = 6
-    first = rng.uniform(-0.5, 0.5, (h, 31))
-    q = np.vstack([first, _mirror(first), first[:1]])
-    assert halves_gap_rad(q, h) == pytest.approx(0.0, abs=1e-15)
-    q[h + 2, COORDINATES.index("hip_flexion_l")] += 0.05
-    q[h + 3, COORDINATES.index("pelvis_tz")] += 0.5  # a translation is not an angle
-    assert halves_gap_rad(q, h) == pytest.approx(0.05)
-
-    def codes(gap):
-        pred = SimpleNamespace(converged=True, infeasible_reason=None, check={"passed": True}, measures=None,
-                               knee_peak_torque_nm=None, knee_torque_limit_nm=None, extra={"mirror_gap_rad": gap})
-        return [w.code for w in _warnings_for(pred, Thresholds())]
-
-    assert codes(np.radians(2.5)) == ["halves_differ"] and codes(np.radians(1.5)) == [] and codes(None) == []
+        np.testing.assert_allclose(p.grf[a][h:2 * h], p.grf[b][:h] @ S, atol=1e-9)
