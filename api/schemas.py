@@ -82,13 +82,17 @@ class SweepRequest(BaseModel):
     grid: StrictSweepGrid
     pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
                          json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
-    mesh: Literal["default", "coarse", "fine"] = Field(
-        "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); or 'fine' "
-                               "(every default interval halved: closer to the mesh-independent answer, several "
-                               "minutes a setting).")
+    mesh: Literal["default", "coarse", "fine", "dense_support"] = Field(
+        "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); 'fine' "
+                               "(every default interval halved, several minutes a setting); or 'dense_support' "
+                               "(four times the intervals while both feet and both crutches are down; the mesh "
+                               "study's, with symmetric and tolerance 1e-8).")
     symmetric: bool = Field(False, description="Solve each prediction's first half cycle only; the second is its "
                                                "mirror image, so left and right measures are equal. Needs one knee "
                                                "trajectory for both legs.")
+    tolerance: float = Field(1e-4, gt=0, le=1e-2, description="IPOPT's tolerance for every prediction: 1e-4 by "
+                                                              "default; 1e-8 with mesh 'dense_support' and "
+                                                              "symmetric, as in the mesh study (slower).")
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
 
     @field_validator("symmetric")

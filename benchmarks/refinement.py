@@ -13,8 +13,8 @@ mesh's locked knee (what a sweep does on that mesh); it also prints the sweep's 
 
 Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--from-locked]
      [--collocation constant_rates] [--tol 1e-8] [--symmetric] [--start solution.json] [--save-dir DIR]
-     (the mesh study of README's Known limitations (4): --from-locked --symmetric --tol 1e-8 with
-     --meshes default,fine and --meshes dense_support,dense_support_fine)
+     (the mesh study of README's Known limitations (4): --symmetric --tol 1e-8 --meshes
+     dense_support,dense_support_fine, with --from-locked for the sweep protocol)
 """
 
 from __future__ import annotations
@@ -28,16 +28,14 @@ from mesh_study import _change, _flat, _progress
 
 from kafo_tuner import KneeTrajectory, Subject, predict
 from kafo_tuner.ocp import MESH_SIZES
+from kafo_tuner.solve import tolerance_options
 from kafo_tuner.prediction import Prediction
 from kafo_tuner.sweep import score_components
 
 
 def _options(tol: float | None) -> dict | None:
-    """IPOPT options for a tight solve: no early 'acceptable' exit, feasibility to 1e-6 at least."""
-    if tol is None:
-        return None
-    return {"ipopt.tol": tol, "ipopt.constr_viol_tol": max(tol, 1e-6), "ipopt.acceptable_iter": 0,
-            "ipopt.max_iter": 1500}
+    """IPOPT options for a tight solve (``solve.tolerance_options``: optimality and feasibility to ``tol``)."""
+    return None if tol is None else tolerance_options(tol)
 
 
 def _row(name: str, p: Prediction, wall_s: float) -> str:

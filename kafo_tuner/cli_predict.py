@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--mesh", default="default",
                    choices=("coarse", "default", "fine", "very_fine", "dense_support", "dense_support_fine"),
                    help="collocation mesh (fine halves every interval of default; for mesh studies: very_fine "
-                        "halves fine, dense_support doubles default's intervals per multiple support, "
+                        "halves fine, dense_support has four times default's intervals per multiple support, "
                         "dense_support_fine halves dense_support)")
     p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
@@ -30,6 +30,9 @@ def register(sub) -> None:
                         "after a trapezoidal stage)")
     p.add_argument("--symmetric", action="store_true",
                    help="solve half the cycle; the other half is its mirror image (left and right measures equal)")
+    p.add_argument("--tol", type=float, default=None, metavar="TOL",
+                   help="IPOPT tolerance (default 1e-4; the mesh study's 1e-8 with --mesh dense_support "
+                        "--symmetric; solved to 1e-4 first)")
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 
@@ -50,10 +53,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from .patterns import load_pattern
     from .predict import predict
     from .report import write_report
+    from .solve import tolerance_options
 
     subject, device = subject_and_device(args)
     knee = knee_from_args(args)
     load_pattern(args.pattern)  # unknown pattern -> ValueError -> exit 2
+    if args.tol is not None and not 0 < args.tol <= 1e-2:
+        raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -67,7 +73,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} on the {args.mesh} mesh "
         f"({args.collocation}) ...")
     pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log,
-                   collocation=args.collocation, symmetric=args.symmetric)
+                   collocation=args.collocation, symmetric=args.symmetric,
+                   ipopt_options=None if args.tol is None else tolerance_options(args.tol))
     stem = "locked" if knee is None else f"ka{knee.k_a:g}"
     pred.write_mot(out / f"{stem}_kinematics.mot")
     pred.write_sto(out / f"{stem}_ground_reactions.sto")

@@ -36,9 +36,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           help=f"left knee's {text}")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern (default four_point_alternating)")
     p.add_argument("--mesh", default="default", choices=MESHES,
-                   help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a setting)")
+                   help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a "
+                        "setting; dense_support = four times the intervals per multiple support, for --symmetric "
+                        "--tol 1e-8)")
     p.add_argument("--symmetric", action="store_true",
                    help="solve half of each cycle; the other half is its mirror image (left and right measures equal)")
+    p.add_argument("--tol", type=float, default=None, metavar="TOL",
+                   help="IPOPT tolerance of every prediction (default 1e-4; the mesh study's 1e-8 with --mesh "
+                        "dense_support --symmetric)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
@@ -98,6 +103,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     require_valid(grid)
     if args.symmetric and grid.per_leg:
         raise ValueError("--symmetric takes one knee trajectory for both legs: drop the --left-* options")
+    if args.tol is not None and not 0 < args.tol <= 1e-2:
+        raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
     load_pattern(args.pattern)  # ValueError listing the known patterns
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
@@ -109,12 +116,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     store = ResultStore()
     runner = make_runner(args.workers, args.scheduler)
     print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}"
-          + (", symmetric, " if args.symmetric else ", ")
+          + (", symmetric" if args.symmetric else "") + (f", tol {args.tol:g}" if args.tol else "") + ", "
           + (f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)")
           + f"; cache {store.root}", file=sys.stderr)
     try:
         result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
-                       runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric)
+                       runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric,
+                       tolerance=args.tol)
     finally:
         if hasattr(runner, "close"):
             runner.close()

@@ -11,6 +11,10 @@ The knees are not free: in stance and after the knee cycle they are locked at 0,
 cycle they follow theta(t). Their q, qd, qdd are therefore known numbers at every node (the
 knee cycle segment has the fixed duration t_c), and only their torques are unknown.
 
+A symmetric problem (``ProblemSpec.symmetric``) has the nodes of the first half cycle only: its last
+node is its first mirrored left to right (``mirror.py``) and half a stride on, and ``whole_cycle``
+rebuilds the second half as the first one's mirror image.
+
 This module builds the problem (``CrutchOCP``); ``solve.py`` runs IPOPT on it.
 """
 
@@ -105,10 +109,11 @@ class RowBlock:
 
 
 # intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
-# "dense_support" (and its halving) are for mesh studies: the default mesh's swings with twice its intervals
-# per multiple support (both feet and both crutches down), which is where the default mesh's stride and cadence differ from the fine mesh's
+# "dense_support" (and its halving): the default mesh's swings with four times its intervals per multiple
+# support (both feet and both crutches down), where the default mesh's stride, cadence and hip ROM move most
+# on halving; symmetric and solved to 1e-8, halving it moved no measure by more than 2 % (README)
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
-              "dense_support": (10, 4), "dense_support_fine": (20, 8)}
+              "dense_support": (10, 8), "dense_support_fine": (20, 16)}
 # this mesh is that mesh with every interval cut in two
 _HALVED = {"fine": "default", "very_fine": "fine", "dense_support_fine": "dense_support"}
 
@@ -464,7 +469,8 @@ class CrutchOCP:
         self.nodes = nodes or NodeFunctions(model)
         self.scales = default_scales(model)
         # symmetric: only the first half cycle is a decision variable; the second is its mirror image
-        self.half_cycle = half_cycle_nodes(spec.mesh) if spec.symmetric else None
+        if spec.symmetric:
+            half_cycle_nodes(spec.mesh)  # refuses a mesh whose halves do not mirror (a knee setting per leg)
         self.mesh = Mesh(spec.mesh.segments[:len(spec.mesh.segments) // 2]) if spec.symmetric else spec.mesh
         self.N = self.mesh.n_intervals
         self.hs = spec.collocation == "hermite_simpson"

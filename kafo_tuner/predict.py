@@ -23,7 +23,7 @@ from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
 from .refine import halved_bound_multipliers, halved_constraint_multipliers
-from .solve import ProgressFn, solve_ocp
+from .solve import DEFAULT_TOLERANCE, ProgressFn, solve_ocp, tolerance_options
 from .subject import Device, Subject
 from .template import gait_targets
 
@@ -72,7 +72,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     contact also held halfway through each interval; solved from a trapezoidal solution first unless
     ``warm_start`` is a constant-rate one). Without ``warm_start``, a mesh that halves another (``"fine"``,
     ``"very_fine"``) continues from a solution on the coarser one: the locked knee from the coarser
-    mesh's locked knee, a knee setting from this mesh's locked knee. Earlier solves are listed in
+    mesh's locked knee, a knee setting from this mesh's locked knee; an ``ipopt_options`` tolerance tighter
+    than the default (``solve.tolerance_options``) is first solved to the default. Earlier solves are listed in
     ``extra["stages"]`` (with their measures) and counted in ``iterations`` and ``solve_time_s``.
     ``symmetric=True`` solves the first half cycle only; the second is its mirror image (``mirror.py``),
     so one knee setting serves both legs and the problem has half the size.
@@ -88,6 +89,14 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         log(f"predict: {mesh} mesh, first the locked knee on the {start_mesh} mesh to start from")
         warm_start = predict(subject, device, None, pattern, None, start_mesh, progress, cost, reference, log,
                              ipopt_options, collocation, symmetric)
+        staged = warm_start
+    loose_options = _without_tolerance(ipopt_options)
+    if warm_start is None and loose_options != (ipopt_options or {}):
+        # a tighter tolerance than the default, from the reference: straight to 1e-8 took 751 iterations (locked
+        # knee, dense_support, symmetric); to the default 1e-4 first and on from there, 209 + 80
+        log("predict: tight tolerance, stage 1: the default tolerance from the reference")
+        warm_start = predict(subject, device, knee, pattern, None, mesh, progress, cost, reference, log,
+                             loose_options, collocation, symmetric)
         staged = warm_start
     if collocation == "constant_rates" and (warm_start is None or warm_start.extra.get("collocation") != collocation):
         # the midpoint contact constraints from a start of nodes only made IPOPT diverge (locked knee from the
@@ -162,6 +171,15 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         result.iterations += staged.iterations
         result.solve_time_s += staged.solve_time_s
     return result
+
+
+def _without_tolerance(options: Mapping | None) -> dict:
+    """IPOPT options with any tolerance tighter than the default taken out (the default's stage)."""
+    options = dict(options or {})
+    tol = options.get("ipopt.tol")
+    if tol is None or float(tol) >= DEFAULT_TOLERANCE:
+        return options
+    return {k: v for k, v in options.items() if k not in tolerance_options(float(tol))}
 
 
 def _retry_with_coarse_multipliers(coarse: Prediction, out, model: CrutchModel, spec: ProblemSpec, pat,

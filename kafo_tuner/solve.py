@@ -30,6 +30,18 @@ IPOPT_DEFAULTS = {
     "print_time": False,
 }
 
+DEFAULT_TOLERANCE = IPOPT_DEFAULTS["ipopt.tol"]
+
+
+def tolerance_options(tol: float) -> dict:
+    """IPOPT options that solve to ``tol``: optimality and constraint violation, with the early
+    'acceptable' exit ten times looser (as the defaults are for 1e-4)."""
+    if not 0 < tol < 1:
+        raise ValueError(f"tolerance must lie between 0 and 1, got {tol!r}")
+    return {"ipopt.tol": tol, "ipopt.constr_viol_tol": tol, "ipopt.acceptable_tol": 10 * tol,
+            "ipopt.acceptable_constr_viol_tol": 10 * tol}
+
+
 # Starting from a neighbouring solution and its multipliers: keep the point (tiny bound push) and
 # start the barrier parameter small, so IPOPT does not walk back to the central path first.
 WARM_START_OPTIONS = {

@@ -33,13 +33,14 @@ from .knee import KneeTrajectory, PerLegKnee, knee_setting_from_dict
 from .progress import StopSolve
 from .measures import ClinicalMeasures
 from .results_store import ResultStore, engine_version, request_key
+from .solve import DEFAULT_TOLERANCE, tolerance_options
 from .subject import Device, Subject
 
 PARAMETERS: tuple[str, ...] = ("k_a", "k_s", "k_w", "t_c")
 MAX_SETTINGS = 48
 DEFAULT_PATTERN = "four_point_alternating"
 # meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting)
-MESHES = ("default", "coarse", "fine")
+MESHES = ("default", "coarse", "fine", "dense_support")
 BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
 KNEE_DEFAULTS: dict[str, float] = {"k_a": 30.0, **{p: float(KneeTrajectory.model_fields[p].default)
@@ -318,6 +319,7 @@ class SweepResult(BaseModel):
     wall_time_s: float
     cancelled: bool = False
     symmetric: bool = False  # every prediction solved over half the cycle, the other half its mirror image
+    tolerance: float | None = None  # IPOPT's tolerance when not the library's (1e-4)
 
     def find(self, label: str | int) -> SettingResult:
         """The baseline ('locked'/'baseline') or a setting by grid index (int or digit string)."""
@@ -379,8 +381,10 @@ def solve_request(payload: Mapping[str, Any],
         device = Device.model_validate(payload["device"])
         knee = knee_setting_from_dict(payload.get("knee"))
         warm = Prediction.from_dict(payload["warm_start"]) if payload.get("warm_start") else None
+        tol = payload.get("tolerance")
         pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
-                       mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)))
+                       mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)),
+                       ipopt_options=None if tol is None else tolerance_options(float(tol)))
         return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
     except Exception as exc:  # reported per setting, the sweep goes on
         if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):
@@ -688,7 +692,7 @@ def sweep(subject: Subject, device: Device | None = None,
           runner: Runner | None = None, store: ResultStore | str | os.PathLike[str] | None = None,
           thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
           abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False,
-          symmetric: bool = False) -> SweepResult:
+          symmetric: bool = False, tolerance: float | None = None) -> SweepResult:
     """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
 
     ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``),
@@ -698,7 +702,8 @@ def sweep(subject: Subject, device: Device | None = None,
     ``abort_marker`` (solves running on this machine stop at their next iteration where the solver
     allows it: IPOPT stops at the iteration the marker is seen) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
     only for a runner that no other sweep shares). ``symmetric`` solves every prediction over the first half
-    cycle, the second its mirror image (one trajectory for both legs; ``predict``).
+    cycle, the second its mirror image (one trajectory for both legs; ``predict``). ``tolerance`` solves
+    every prediction to that IPOPT tolerance instead of 1e-4 (``solve.tolerance_options``).
     """
     started = time.perf_counter()
     device = device or Device()
@@ -708,6 +713,10 @@ def sweep(subject: Subject, device: Device | None = None,
         if not isinstance(grid, SweepGrid) else grid
     if symmetric and grid.per_leg:
         raise ValueError("a symmetric gait takes one knee trajectory for both legs: drop the left sub-grid")
+    if tolerance is not None:
+        tolerance_options(tolerance)  # ValueError for a tolerance IPOPT cannot take
+        if tolerance == DEFAULT_TOLERANCE:
+            tolerance = None  # the default: same results, same cache keys
     thresholds = thresholds or Thresholds()
     store = store if isinstance(store, ResultStore) else ResultStore(store)
     runner = runner or InlineRunner()
@@ -719,7 +728,7 @@ def sweep(subject: Subject, device: Device | None = None,
     baseline_pred: Any = None
     baseline_result: SettingResult | None = None
     base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),
-                    "pattern": pattern, "mesh": mesh, "symmetric": symmetric}
+                    "pattern": pattern, "mesh": mesh, "symmetric": symmetric, "tolerance": tolerance}
     marker = str(abort_marker) if abort_marker is not None else None
 
     def emit(event: SweepEvent) -> None:
@@ -763,7 +772,7 @@ def sweep(subject: Subject, device: Device | None = None,
 
     def launch(plan: PlannedSetting | None) -> None:
         knee = None if plan is None else plan.knee
-        key = request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric)
+        key = request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric, tolerance=tolerance)
         label = BASELINE_LABEL if plan is None else plan.label
         stored = store.get_prediction_dict(key)
         if stored is not None:
@@ -823,7 +832,8 @@ def sweep(subject: Subject, device: Device | None = None,
     return SweepResult(subject=subject, device=device, pattern=pattern, mesh=mesh, grid=grid.values(),
                        swept=grid.swept, thresholds=thresholds, baseline=baseline_result, settings=settings,
                        recommendation=recommend(baseline_result, settings, thresholds), version=dict(version),
-                       wall_time_s=time.perf_counter() - started, cancelled=cancelled, symmetric=symmetric)
+                       wall_time_s=time.perf_counter() - started, cancelled=cancelled, symmetric=symmetric,
+                       tolerance=tolerance)
 
 
 # ============================================================================ table export

@@ -34,6 +34,7 @@ pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (test
     ([*SUBJECT, "--ka", "30", "--pattern", "hop"], "unknown crutch pattern 'hop'"),
     ([*SUBJECT, "--ka", "30", "--workers", "0"], "--workers 0"),
     ([*SUBJECT, "--ka", "30", "--left-ka", "20", "--symmetric"], "one knee trajectory for both legs"),
+    ([*SUBJECT, "--ka", "30", "--tol", "0"], "--tol 0: must be above 0"),
     ([*SUBJECT, "--ka", *[str(v) for v in range(7)], "--tc", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"],
      "at most 48"),
 ])
@@ -42,6 +43,13 @@ def test_bad_input_exits_2_with_a_message(tmp_path, capsys, args, words):
     err = capsys.readouterr().err
     assert rc == 2 and words in err and "Traceback" not in err
     assert not (tmp_path / "out" / "sweep.json").exists()
+
+
+def test_predict_refuses_a_tolerance_before_solving(tmp_path, capsys):
+    rc = main(["predict", *SUBJECT, "--tol", "0.5", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--tol 0.5: must be above 0 and at most 0.01" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
 
 
 def test_console_script_reports_bad_input(tmp_path):

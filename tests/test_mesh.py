@@ -48,11 +48,11 @@ def test_locked_knee_is_laid_out_like_the_default_trajectory(mesh):
             assert fx.duration_bounds == (0.7, 0.7) and lk.duration_bounds[0] < lk.duration_bounds[1]
 
 
-def test_dense_support_mesh_is_default_with_twice_the_multiple_support_intervals():
+def test_dense_support_mesh_is_default_with_four_times_the_multiple_support_intervals():
     """Only the phases with both feet and both crutches down get more intervals; the swings stay."""
     for knee in (None, KneeTrajectory(k_a=30)):
         default, dense = build_mesh(PATTERN, CYCLE_S, knee, "default"), build_mesh(PATTERN, CYCLE_S, knee, "dense_support")
-        factor = [2 if all(s.stance.values()) else 1 for s in default.segments]
+        factor = [4 if all(s.stance.values()) else 1 for s in default.segments]
         assert [f * s.n for f, s in zip(factor, default.segments)] == [s.n for s in dense.segments]
-        assert sum(f == 2 for f in factor) == 4
+        assert sum(f == 4 for f in factor) == 4
         assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in dense.segments]

@@ -123,11 +123,32 @@ def test_request_key_depends_on_everything_that_determines_a_prediction():
                 request_key(s, d, k, "two_point", "coarse"),
                 request_key(s, d, k, "four_point_alternating", "default"),
                 request_key(s, d, k, "four_point_alternating", "coarse", {**engine_version(), "formulation": "x"}),
-                request_key(s, d, k, "four_point_alternating", "coarse", symmetric=True)]
+                request_key(s, d, k, "four_point_alternating", "coarse", symmetric=True),
+                request_key(s, d, k, "four_point_alternating", "coarse", tolerance=1e-8)]
     assert len({base, *variants}) == len(variants) + 1
-    # a full-cycle request keeps the key it had before the symmetric option existed
-    assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False)
+    # a full-cycle request at the default tolerance keeps the key it had before those options existed
+    assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False, tolerance=None)
     assert {"package", "formulation", "code", "data"} <= set(engine_version())
+
+
+def test_sweep_refuses_a_tolerance_ipopt_cannot_take():
+    from kafo_tuner.sweep import sweep
+
+    with pytest.raises(ValueError, match="tolerance must lie between 0 and 1"):
+        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]}, tolerance=0.0)
+
+
+def test_tolerance_options_reach_ipopt(sci_subject, kafo_cache):
+    """A tighter tolerance must reach IPOPT: the coarse locked knee solved to 1e-4 and again, from that
+    solution, to 1e-8 ends with a far smaller constraint violation."""
+    from kafo_tuner import predict
+    from kafo_tuner.results_store import cached_predict
+    from kafo_tuner.solve import tolerance_options
+
+    loose = cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))  # test_predict's too
+    tight = predict(sci_subject, mesh="coarse", warm_start=loose, ipopt_options=tolerance_options(1e-8))
+    assert loose.converged and tight.converged
+    assert tight.extra["max_constraint_violation"] <= 1e-7 < loose.extra["max_constraint_violation"]
 
 
 def test_symmetric_sweep_refuses_a_trajectory_per_leg():

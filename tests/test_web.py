@@ -79,6 +79,11 @@ def test_form_shows_inline_validation(server, page):
     grid_err.wait_for(state="hidden")
     meshes = httpx.get(server.url + "/v1/health").json()["meshes"]  # the form offers exactly what the API accepts
     assert page.eval_on_selector_all("#mesh option", "els => els.map(e => e.value)") == meshes
+    # the thorough choice asks for the configuration of the mesh study, and the API takes it
+    page.select_option("#mesh", "dense_support")
+    body = page.evaluate("() => buildRequest().body")
+    assert (body["mesh"], body["symmetric"], body["tolerance"]) == ("dense_support", True, 1e-8)
+    assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
 
 
 @pytest.mark.slow  # a real sweep: slow tier

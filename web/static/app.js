@@ -47,7 +47,10 @@ function buildRequest() {
   if (grid.t_c && grid.t_c.some((v) => !(v > 0 && v <= 3))) errors.t_c = "Flexion–extension time must be more than 0 s and at most 3 s.";
   const n = Object.values(grid).reduce((acc, v) => acc * (v.length || 0), 1);
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
-  return { body: { subject, device, grid, pattern: val("pattern"), mesh: val("mesh") }, errors, n };
+  const mesh = val("mesh");
+  // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8; README)
+  const accurate = mesh === "dense_support" ? { symmetric: true, tolerance: 1e-8 } : {};
+  return { body: { subject, device, grid, pattern: val("pattern"), mesh, ...accurate }, errors, n };
 }
 
 // ------------------------------------------------------------------ inline messages
