@@ -27,6 +27,22 @@ def _add_subject_args(p: argparse.ArgumentParser) -> None:
     d.add_argument("--crutch-length", type=float, default=None, help="crutch handle-to-tip length, m")
 
 
+def _add_solution_args(p: argparse.ArgumentParser, each: str = "the ") -> None:
+    """--symmetric and --tol, the two ways a prediction can be solved more strictly (``each``: "the " or "of each ")."""
+    p.add_argument("--symmetric", action="store_true",
+                   help=f"solve half {each}cycle; the other half is its mirror image (left and right measures equal)")
+    p.add_argument("--tol", type=float, default=None, metavar="TOL",
+                   help="IPOPT tolerance (default 1e-4; the mesh study's 1e-8 with --mesh dense_support "
+                        "--symmetric; solved to 1e-4 first)")
+
+
+def tolerance_from_args(args: argparse.Namespace) -> float | None:
+    """The --tol value, checked (ValueError: exit 2 before anything is written)."""
+    if args.tol is not None and not 0 < args.tol <= 1e-2:
+        raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
+    return args.tol
+
+
 def subject_and_device(args: argparse.Namespace):
     """Validated ``Subject`` and ``Device`` from parsed arguments (raises pydantic's ValidationError)."""
     from .subject import Device, Subject

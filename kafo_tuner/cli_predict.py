@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .cli import EXIT_FAILED, _add_subject_args, subject_and_device
+from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
 
 
 def register(sub) -> None:
@@ -28,11 +28,7 @@ def register(sub) -> None:
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
                         "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "
                         "after a trapezoidal stage)")
-    p.add_argument("--symmetric", action="store_true",
-                   help="solve half the cycle; the other half is its mirror image (left and right measures equal)")
-    p.add_argument("--tol", type=float, default=None, metavar="TOL",
-                   help="IPOPT tolerance (default 1e-4; the mesh study's 1e-8 with --mesh dense_support "
-                        "--symmetric; solved to 1e-4 first)")
+    _add_solution_args(p)
     p.add_argument("--out", default="results", help="output directory")
     p.set_defaults(func=cmd_predict)
 
@@ -58,8 +54,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     subject, device = subject_and_device(args)
     knee = knee_from_args(args)
     load_pattern(args.pattern)  # unknown pattern -> ValueError -> exit 2
-    if args.tol is not None and not 0 < args.tol <= 1e-2:
-        raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
+    tol = tolerance_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -74,7 +69,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         f"({args.collocation}) ...")
     pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log,
                    collocation=args.collocation, symmetric=args.symmetric,
-                   ipopt_options=None if args.tol is None else tolerance_options(args.tol))
+                   ipopt_options=None if tol is None else tolerance_options(tol))
     stem = "locked" if knee is None else f"ka{knee.k_a:g}"
     pred.write_mot(out / f"{stem}_kinematics.mot")
     pred.write_sto(out / f"{stem}_ground_reactions.sto")

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import TextIO
 
-from .cli import EXIT_FAILED, _add_subject_args, subject_and_device
+from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
 from .sweep import MESHES
 
 
@@ -39,11 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a "
                         "setting; dense_support = four times the intervals per multiple support, for --symmetric "
                         "--tol 1e-8)")
-    p.add_argument("--symmetric", action="store_true",
-                   help="solve half of each cycle; the other half is its mirror image (left and right measures equal)")
-    p.add_argument("--tol", type=float, default=None, metavar="TOL",
-                   help="IPOPT tolerance of every prediction (default 1e-4; the mesh study's 1e-8 with --mesh "
-                        "dense_support --symmetric)")
+    _add_solution_args(p, each="of each ")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
@@ -103,8 +99,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     require_valid(grid)
     if args.symmetric and grid.per_leg:
         raise ValueError("--symmetric takes one knee trajectory for both legs: drop the --left-* options")
-    if args.tol is not None and not 0 < args.tol <= 1e-2:
-        raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
+    tolerance = tolerance_from_args(args)
     load_pattern(args.pattern)  # ValueError listing the known patterns
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
@@ -116,13 +111,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     store = ResultStore()
     runner = make_runner(args.workers, args.scheduler)
     print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}"
-          + (", symmetric" if args.symmetric else "") + (f", tol {args.tol:g}" if args.tol else "") + ", "
+          + (", symmetric" if args.symmetric else "") + (f", tol {tolerance:g}" if tolerance else "") + ", "
           + (f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)")
           + f"; cache {store.root}", file=sys.stderr)
     try:
         result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
                        runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric,
-                       tolerance=args.tol)
+                       tolerance=tolerance)
     finally:
         if hasattr(runner, "close"):
             runner.close()
