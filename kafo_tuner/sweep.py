@@ -39,7 +39,8 @@ from .subject import Device, Subject
 PARAMETERS: tuple[str, ...] = ("k_a", "k_s", "k_w", "t_c")
 MAX_SETTINGS = 48
 DEFAULT_PATTERN = "four_point_alternating"
-# meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting)
+# meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting);
+# dense_support = four times the intervals per multiple support (the mesh study's, with symmetric and tolerance 1e-8)
 MESHES = ("default", "coarse", "fine", "dense_support")
 BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
