@@ -12,6 +12,7 @@ import argparse
 import time
 
 from kafo_tuner import KneeTrajectory, Subject, predict
+from kafo_tuner.solve import tolerance_options
 
 
 def main() -> None:
@@ -21,9 +22,7 @@ def main() -> None:
     ap.add_argument("--tol", type=float, default=None, help="IPOPT tol and constr_viol_tol (default 1e-4)")
     args = ap.parse_args()
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    opts = None if args.tol is None else {"ipopt.tol": args.tol, "ipopt.constr_viol_tol": args.tol,
-                                          "ipopt.acceptable_tol": 10 * args.tol,
-                                          "ipopt.acceptable_constr_viol_tol": 10 * args.tol}
+    opts = None if args.tol is None else tolerance_options(args.tol)
     rows = []
     t0 = time.perf_counter()
     locked = predict(subject, mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts)
