@@ -93,6 +93,9 @@ class SweepRequest(BaseModel):
     tolerance: float = Field(1e-4, gt=0, le=1e-2, description="IPOPT's tolerance for every prediction: 1e-4 by "
                                                               "default; 1e-8 with mesh 'dense_support' and "
                                                               "symmetric, as in the mesh study (slower).")
+    restarts: bool = Field(False, description="Solve every prediction again from other starts (the reference, the "
+                                              "next setting), keep the lowest objective and report the spread of "
+                                              "the measures over the starts (about three times the work).")
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
 
     @field_validator("symmetric")

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TextIO
 
 from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
-from .sweep import MESHES
+from .sweep import MESHES, spread_text
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "setting; dense_support = four times the intervals per multiple support, for --symmetric "
                         "--tol 1e-8)")
     _add_solution_args(p, each="of each ")
+    p.add_argument("--restarts", action="store_true",
+                   help="solve every prediction again from other starts (the reference, the next setting) and keep "
+                        "the lowest objective; reports the spread of the measures over the starts (about 3x slower)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
@@ -111,13 +114,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     store = ResultStore()
     runner = make_runner(args.workers, args.scheduler)
     print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}"
-          + (", symmetric" if args.symmetric else "") + (f", tol {tolerance:g}" if tolerance else "") + ", "
+          + (", symmetric" if args.symmetric else "") + (f", tol {tolerance:g}" if tolerance else "")
+          + (", best of several starts" if args.restarts else "") + ", "
           + (f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)")
           + f"; cache {store.root}", file=sys.stderr)
     try:
         result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
                        runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric,
-                       tolerance=tolerance)
+                       tolerance=tolerance, restarts=args.restarts)
     finally:
         if hasattr(runner, "close"):
             runner.close()
@@ -154,5 +158,7 @@ def _print_summary(result) -> None:
                 if m else f"{'-':>14}{'-':>10}{'-':>10}{'-':>13}")
         peak = f"{s.knee_peak_torque_nm:9.1f}" if s.knee_peak_torque_nm is not None else f"{'-':>9}"
         print(f"{s.label:<28}{s.status:<15}{vals}{peak}  {'; '.join(w.message for w in s.warnings)}")
+        if s.starts:
+            print(f"{'':<4}{spread_text(s)}")
     rec = result.recommendation
     print(f"\nrecommendation: {rec.label or 'none'} — {rec.reason}\nrule: {rec.rule}")

@@ -82,6 +82,17 @@ class ClinicalMeasures(BaseModel):
                 out[name] = diff(mine, theirs)
         return out
 
+    def flat(self) -> dict[str, float]:
+        """Every value by a dotted name (``"foot_clearance_m.right"``, ``"stride_length_m"``), in its unit."""
+        out: dict[str, float] = {}
+        for name in type(self).model_fields:
+            value = getattr(self, name)
+            if isinstance(value, Bilateral):
+                out.update({f"{name}.{side}": float(getattr(value, side)) for side in ("right", "left")})
+            else:
+                out[name] = float(value)
+        return out
+
 
 # ----------------------------------------------------------------------------- input checks
 

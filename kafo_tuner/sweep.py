@@ -267,6 +267,21 @@ class SweepWarning(BaseModel):
 SettingStatus = Literal["solved", "not_converged", "infeasible", "invalid", "failed", "cancelled"]
 
 
+class StartRecord(BaseModel):
+    """One solve of a setting from one start (``restarts``): where it started and which optimum it reached."""
+
+    start: str = Field(..., description="'reference' (the stored reference cycle), 'locked' or a setting's label.")
+    status: SettingStatus
+    converged: bool | None = None
+    usable: bool | None = Field(None, description="Converged and passed the dynamic-consistency check.")
+    objective: float | None = None
+    iterations: int | None = None
+    solve_time_s: float | None = None
+    measures: ClinicalMeasures | None = None
+    kept: bool = Field(False, description="The lowest objective of the usable solves: the setting's result.")
+    error: str | None = None
+
+
 class SettingResult(BaseModel):
     """Outcome of one prediction of the sweep (the locked-knee baseline or a grid setting)."""
 
@@ -289,6 +304,11 @@ class SettingResult(BaseModel):
     from_cache: bool = False
     warm_start_from: str | None = None
     solved_on: str | None = Field(None, description="Where it was solved: 'process:host:pid' or 'dask:address'.")
+    starts: list[StartRecord] = Field(default_factory=list, description=(
+        "With restarts: every start this setting was solved from, the kept one marked."))
+    spread: dict[str, float] | None = Field(None, description=(
+        "With restarts: largest minus smallest value of each measure over the usable starts, by "
+        "ClinicalMeasures.flat names, in their units (m, steps/min, deg)."))
 
 
 class Recommendation(BaseModel):
@@ -687,13 +707,165 @@ class _State:
         return best
 
 
+# ============================================================================ restarts (best of several starts)
+
+def restart_starts(label: str, params: Mapping[str, float], first_start: str,
+                   solved: list[_Solved]) -> list[tuple[str, dict[str, Any] | None]]:
+    """The further starts of one prediction: (start label, prediction dict; None = the stored reference).
+
+    The locked knee starts again from the nearest knee setting. A knee setting starts again from the
+    reference and from the nearest other setting (the locked knee if there is none), so every setting
+    is approached from both sides of the grid.
+    """
+    usable = [s for s in solved if s.converged and s.label not in (label, first_start)]
+    if label == BASELINE_LABEL:
+        near = min(usable, key=lambda s: _distance(s.params, params), default=None)
+        return [] if near is None else [(near.label, near.prediction)]
+    starts: list[tuple[str, dict[str, Any] | None]] = [] if first_start == "reference" else [("reference", None)]
+    settings = [s for s in usable if s.label != BASELINE_LABEL]
+    near = min(settings or usable, key=lambda s: _distance(s.params, params), default=None)
+    if near is not None:
+        starts.append((near.label, near.prediction))
+    return starts
+
+
+def _start_record(start: str, prediction: Mapping[str, Any] | None, error: str | None = None) -> StartRecord:
+    if prediction is None:
+        return StartRecord(start=start, status="failed" if error else "cancelled", error=error)
+    status: SettingStatus = "infeasible" if prediction.get("infeasible_reason") else (
+        "solved" if prediction.get("converged") else "not_converged")
+    measures = prediction.get("measures")
+    return StartRecord(start=start, status=status, converged=bool(prediction.get("converged")),
+                       usable=bool(prediction.get("usable")) and not prediction.get("infeasible_reason"),
+                       objective=(prediction.get("extra") or {}).get("objective"),
+                       iterations=prediction.get("iterations"), solve_time_s=prediction.get("solve_time_s"),
+                       measures=None if measures is None else ClinicalMeasures.model_validate(measures))
+
+
+def keep_best(records: list[StartRecord]) -> int:
+    """Index of the kept start: the lowest objective of the usable ones (the first start if none is)."""
+    ok = [i for i, r in enumerate(records) if r.usable and r.objective is not None]
+    return min(ok, key=lambda i: records[i].objective) if ok else 0
+
+
+def measure_spread(records: list[StartRecord]) -> dict[str, float] | None:
+    """Largest minus smallest value of every measure over the usable starts (None with fewer than two)."""
+    flats = [r.measures.flat() for r in records if r.usable and r.measures is not None]
+    if len(flats) < 2:
+        return None
+    return {k: max(f[k] for f in flats) - min(f[k] for f in flats) for k in flats[0]}
+
+
+_SPREAD_SHOWN = (("foot_clearance_m", "clearance", 100.0, "cm"), ("stride_length_m", "stride", 1.0, "m"),
+                 ("cadence_steps_per_min", "cadence", 1.0, "/min"), ("hip_flexion_rom_deg", "hip ROM", 1.0, "deg"))
+
+
+def spread_text(result: SettingResult) -> str:
+    """One line on a setting's starts: how many were usable, which was kept, how far their measures lie apart."""
+    usable = [r for r in result.starts if r.usable]
+    kept = next((r.start for r in result.starts if r.kept), None)
+    line = f"best of {len(usable)} usable start(s) of {len(result.starts)}, kept the one from {kept}"
+    if result.spread:
+        parts = []
+        for name, text, scale, unit in _SPREAD_SHOWN:
+            values = [v for k, v in result.spread.items() if k.split(".")[0] == name]
+            parts.append(f"{text} {scale * max(values):.2f} {unit}")
+        line += "; measures apart by up to: " + ", ".join(parts)
+    return line
+
+
+def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, base_request: Mapping[str, Any],
+                  marker: str | None, key_of: Callable[..., str], store: ResultStore,
+                  emit: Callable[[SweepEvent], None], stopping: Callable[[], bool], poll: float | None,
+                  done: int) -> bool:
+    """Solve every prediction of ``outcomes`` again from ``restart_starts``; keep each one's best (stored).
+
+    Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
+    ``extra["spread"]``. Returns True if the sweep was stopped meanwhile.
+    """
+    tasks: list[tuple[str, str, dict[str, Any]]] = []
+    for label, (plan, key, pred, _, warm_label, _) in outcomes.items():
+        knee = None if plan is None else plan.knee
+        if key == key_of(knee, True):
+            continue  # read back as the best of its starts
+        params = _LOCKED_PARAMS if plan is None else plan.parameters
+        for start, warm in restart_starts(label, params, warm_label or "reference", state.solved):
+            payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
+                       "warm_start": warm, "abort_marker": marker}
+            tasks.append((label, start, payload))
+    total = done + len(tasks)
+    found: dict[str, list[StartRecord]] = {}
+    dicts: dict[tuple[str, str], dict[str, Any]] = {}
+    pending = list(tasks)
+    while pending or state.running:
+        while pending and len(state.running) < runner.capacity:
+            label, start, payload = pending.pop(0)
+            name = f"{label} from {start}"
+            emit(SweepEvent("started", done, total, name))
+            fut = runner.submit(payload, lambda it, info, n=name: emit(SweepEvent("iteration", done, total, n,
+                                                                                  iteration=it)))
+            state.running[fut] = (outcomes[label][0], outcomes[label][1], f"{label}\0{start}")
+        for fut in runner.wait_any(list(state.running), timeout=poll):
+            plan, key, tag = state.running.pop(fut)
+            label, start = tag.split("\0")
+            try:
+                outcome = fut.result()
+            except Exception as exc:  # worker process died, cluster lost the task, ...
+                outcome = {"error": f"{type(exc).__name__}: {exc}"}
+            if outcome.get("aborted"):
+                continue
+            record = _start_record(start, outcome.get("prediction"), outcome.get("error", "unknown error"))
+            found.setdefault(label, []).append(record)
+            if "prediction" in outcome:
+                dicts[(label, start)] = outcome["prediction"]
+            done += 1
+            emit(SweepEvent("finished", done, total, f"{label} from {start}", setting=SettingResult(
+                index=None if plan is None else plan.index, label=f"{label} from {start}",
+                parameters=None if plan is None else plan.parameters, status=record.status,
+                converged=record.converged, iterations=record.iterations, measures=record.measures)))
+        if stopping():
+            return True
+    for label, (plan, key, pred, from_cache, warm_label, worker) in list(outcomes.items()):
+        knee = None if plan is None else plan.knee
+        best_key = key_of(knee, True)
+        if key == best_key:
+            continue
+        first = warm_label or "reference"
+        records = [_start_record(first, pred)] + found.get(label, [])
+        kept = keep_best(records)
+        records[kept].kept = True
+        chosen = pred if kept == 0 else dicts[(label, records[kept].start)]
+        chosen = {**chosen, "extra": {**(chosen.get("extra") or {}),
+                                      "starts": [r.model_dump(mode="json") for r in records],
+                                      "spread": measure_spread(records)}}
+        store.put(best_key, chosen, {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
+                                     "restarts": True})
+        outcomes[label] = (plan, best_key, chosen, False, records[kept].start, worker)
+    return False
+
+
+def _resummarise(outcome: tuple | None, th: Thresholds, baseline: Any | None) -> tuple[SettingResult | None, Any]:
+    """The setting's result from its kept prediction (changes against ``baseline``); and the prediction."""
+    if outcome is None:
+        return None, None
+    from . import Prediction  # type: ignore[attr-defined]
+
+    plan, key, data, from_cache, start, worker = outcome
+    pred = Prediction.from_dict(data)
+    result = _summarise(plan, pred, key, th, baseline, from_cache, None if start == "reference" else start, worker)
+    extra = data.get("extra") or {}
+    result.starts = [StartRecord.model_validate(r) for r in extra.get("starts", [])]
+    result.spread = extra.get("spread")
+    return result, (pred if pred.converged else None)
+
+
 def sweep(subject: Subject, device: Device | None = None,
           grid: SweepGrid | Mapping[str, Any] | None = None, pattern: str = DEFAULT_PATTERN,
           mesh: str = "default", *, progress: Callable[[SweepEvent], None] | None = None,
           runner: Runner | None = None, store: ResultStore | str | os.PathLike[str] | None = None,
           thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
           abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False,
-          symmetric: bool = False, tolerance: float | None = None) -> SweepResult:
+          symmetric: bool = False, tolerance: float | None = None, restarts: bool = False) -> SweepResult:
     """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
 
     ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``),
@@ -704,7 +876,10 @@ def sweep(subject: Subject, device: Device | None = None,
     allows it: IPOPT stops at the iteration the marker is seen) and, with ``hard_stop``, terminates the runner's running solves (``runner.abort()``;
     only for a runner that no other sweep shares). ``symmetric`` solves every prediction over the first half
     cycle, the second its mirror image (one trajectory for both legs; ``predict``). ``tolerance`` solves
-    every prediction to that IPOPT tolerance instead of 1e-4 (``solve.tolerance_options``).
+    every prediction to that IPOPT tolerance instead of 1e-4 (``solve.tolerance_options``). ``restarts`` solves
+    every prediction again from other starts (``restart_starts``) once all are solved, keeps the lowest objective
+    and reports every start and the spread of the measures: the problem has optima whose objectives differ by
+    tenths of a per cent and whose measures differ by several per cent.
     """
     started = time.perf_counter()
     device = device or Device()
@@ -731,6 +906,12 @@ def sweep(subject: Subject, device: Device | None = None,
     base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),
                     "pattern": pattern, "mesh": mesh, "symmetric": symmetric, "tolerance": tolerance}
     marker = str(abort_marker) if abort_marker is not None else None
+    # per label, what a final summary needs: (plan, key, prediction dict, from cache, warm-start label, worker)
+    outcomes: dict[str, tuple[PlannedSetting | None, str, dict[str, Any], bool, str | None, str | None]] = {}
+
+    def key_of(knee: Any, best_of_starts: bool = False) -> str:
+        return request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric, tolerance=tolerance,
+                           restarts=best_of_starts)
 
     def emit(event: SweepEvent) -> None:
         if progress is not None:
@@ -750,9 +931,11 @@ def sweep(subject: Subject, device: Device | None = None,
         from . import Prediction  # type: ignore[attr-defined]
 
         if "prediction" in outcome:
-            if not from_cache:
+            if not from_cache:  # with the start it came from, which restarts need to know
                 store.put(key, outcome["prediction"], {**base_request, "knee": None if plan is None else
-                                                       plan.knee.model_dump(mode="json")})
+                                                       plan.knee.model_dump(mode="json"), "warm_start_from": warm_label})
+            outcomes[BASELINE_LABEL if plan is None else plan.label] = (
+                plan, key, outcome["prediction"], from_cache, warm_label, outcome.get("worker"))
             pred = Prediction.from_dict(outcome["prediction"])
             result = _summarise(plan, pred, key, thresholds, baseline_pred, from_cache, warm_label,
                                 outcome.get("worker"))
@@ -773,11 +956,18 @@ def sweep(subject: Subject, device: Device | None = None,
 
     def launch(plan: PlannedSetting | None) -> None:
         knee = None if plan is None else plan.knee
-        key = request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric, tolerance=tolerance)
+        key = key_of(knee)
         label = BASELINE_LABEL if plan is None else plan.label
-        stored = store.get_prediction_dict(key)
-        if stored is not None:
-            finish(plan, key, {"prediction": stored}, True, None)
+        best_key = key_of(knee, True) if restarts else None
+        stored = store.get_prediction_dict(best_key) if best_key else None
+        if stored is not None:  # solved from every start before
+            finish(plan, best_key, {"prediction": stored}, True, None)
+            return
+        entry = store.get(key)
+        if entry is not None and entry.get("prediction") is not None:
+            # the start of a prediction stored before starts were recorded is not known
+            started_from = (entry.get("request") or {}).get("warm_start_from", "an earlier solve")
+            finish(plan, key, {"prediction": entry["prediction"]}, True, None if plan is None else started_from)
             return
         near = None if plan is None else state.nearest(plan.parameters)
         payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
@@ -813,6 +1003,9 @@ def sweep(subject: Subject, device: Device | None = None,
                 if state.running:
                     collect(poll)
                 cancelled = stopping()
+            if restarts and not cancelled:
+                cancelled = _run_restarts(outcomes, state, runner, base_request, marker, key_of, store, emit,
+                                          stopping, poll, done)
         else:
             cancelled = True
     finally:
@@ -829,6 +1022,12 @@ def sweep(subject: Subject, device: Device | None = None,
             results[plan.index] = _unsolved(plan, "cancelled", "sweep stopped before this prediction started")
     if baseline_result is None:
         baseline_result = _unsolved(None, "cancelled", "sweep stopped before the baseline was solved")
+    if restarts and not cancelled:  # the kept optima: every change is against the kept locked knee
+        if BASELINE_LABEL in outcomes:
+            baseline_result, baseline_pred = _resummarise(outcomes[BASELINE_LABEL], thresholds, None)
+        for plan in plans:
+            if plan.label in outcomes:
+                results[plan.index], _ = _resummarise(outcomes[plan.label], thresholds, baseline_pred)
     settings = [results[p.index] for p in plans]
     return SweepResult(subject=subject, device=device, pattern=pattern, mesh=mesh, grid=grid.values(),
                        swept=grid.swept, thresholds=thresholds, baseline=baseline_result, settings=settings,
@@ -845,7 +1044,7 @@ CSV_COLUMNS = ("label", "index", *PARAMETERS, "status", "converged", "iterations
                "change_foot_clearance_right_pct", "change_foot_clearance_left_pct", "change_stride_length_pct",
                "change_cadence_pct", "change_hip_flexion_rom_right_pct", "change_hip_flexion_rom_left_pct",
                "knee_peak_torque_nm", "knee_torque_limit_nm", "crutch_peak_load_bw", "score_pct", "recommended",
-               "warnings", "prediction_id")
+               "warnings", "prediction_id", "starts")
 
 
 def csv_rows(result: SweepResult) -> list[dict[str, Any]]:
@@ -871,7 +1070,8 @@ def csv_rows(result: SweepResult) -> list[dict[str, Any]]:
         row.update(knee_peak_torque_nm=s.knee_peak_torque_nm, knee_torque_limit_nm=s.knee_torque_limit_nm,
                    crutch_peak_load_bw=s.crutch_peak_load_bw, score_pct=result.recommendation.scores.get(s.label),
                    recommended=s.label == result.recommendation.label,
-                   warnings=" | ".join(w.message for w in s.warnings), prediction_id=s.prediction_id)
+                   warnings=" | ".join(w.message for w in s.warnings), prediction_id=s.prediction_id,
+                   starts=spread_text(s) if s.starts else None)
         rows.append({c: ("" if row.get(c) is None else row.get(c)) for c in CSV_COLUMNS})
     return rows
 

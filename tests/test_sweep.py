@@ -15,8 +15,9 @@ from pydantic import ValidationError
 from kafo_tuner import Device, Subject
 from kafo_tuner.measures import Bilateral, ClinicalMeasures
 from kafo_tuner.results_store import ResultStore, engine_version, request_key
-from kafo_tuner.sweep import (KNEE_DEFAULTS, MAX_SETTINGS, RULE, SettingResult, SweepGrid, SweepWarning, Thresholds,
-                              _State, csv_rows, expand_grid, recommend, require_valid, sweep)
+from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, SettingResult, StartRecord, SweepGrid, SweepWarning,
+                              Thresholds, _LOCKED_PARAMS, _Solved, _State, csv_rows, expand_grid, keep_best,
+                              measure_spread, recommend, require_valid, restart_starts, spread_text, sweep)
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -267,3 +268,85 @@ def test_same_request_never_solves_twice(small_sweep, sci, kafo_cache):
     assert again.baseline.from_cache and again.settings[0].from_cache
     assert again.settings[0].prediction_id == first.settings[0].prediction_id
     assert again.settings[0].measures == first.settings[0].measures
+
+
+# ----------------------------------------------------------------------------- restarts (best of several starts)
+
+def _solved(label: str, k_a: float | None, converged: bool = True) -> _Solved:
+    params = dict(_LOCKED_PARAMS) if k_a is None else {**KNEE_DEFAULTS, "k_a": k_a}
+    return _Solved(label, params, {"label": label}, converged)
+
+
+def test_restarts_approach_every_setting_from_the_reference_and_the_other_side():
+    solved = [_solved("locked", None), _solved("k_a=20 deg", 20), _solved("k_a=30 deg", 30),
+              _solved("k_a=40 deg", 40), _solved("k_a=50 deg", 50, converged=False)]
+    params = {s.label: s.params for s in solved}
+    # k_a 30 came from k_a 20: again from the reference and from k_a 40 (its nearest other converged neighbour)
+    assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg", solved)] == \
+        ["reference", "k_a=40 deg"]
+    assert restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg", solved)[0][1] is None
+    # k_a 20 came from the locked knee: the reference and k_a 30; k_a 50's own failed solve is never a start
+    assert [s for s, _ in restart_starts("k_a=20 deg", params["k_a=20 deg"], "locked", solved)] == \
+        ["reference", "k_a=30 deg"]
+    assert [s for s, _ in restart_starts("k_a=50 deg", params["k_a=50 deg"], "k_a=40 deg", solved)] == \
+        ["reference", "k_a=30 deg"]
+    # the locked knee, from the reference at first: again from the nearest knee setting
+    assert [s for s, _ in restart_starts("locked", _LOCKED_PARAMS, "reference", solved)] == ["k_a=20 deg"]
+    # a grid of one setting: the locked knee is the only other start there is
+    alone = [_solved("locked", None), _solved("k_a=30 deg", 30)]
+    assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "reference", alone)] == ["locked"]
+
+
+def _record(start: str, objective: float | None, usable: bool, clear_m: float, hip_deg: float) -> StartRecord:
+    return StartRecord(start=start, status="solved" if usable else "not_converged", converged=usable, usable=usable,
+                       objective=objective, measures=_measures(clear_m, 0.5, 22.0, hip_deg))
+
+
+def test_the_kept_start_is_the_lowest_usable_objective_and_the_spread_spans_the_usable_starts():
+    records = [_record("locked", 0.0495, True, 0.0225, 14.8), _record("reference", 0.0490, True, 0.0240, 17.4),
+               _record("k_a=40 deg", 0.0100, False, 0.0500, 40.0)]  # lowest, but not converged: never kept
+    assert keep_best(records) == 1
+    spread = measure_spread(records)
+    assert spread["foot_clearance_m.right"] == pytest.approx(0.0015)
+    assert spread["hip_flexion_rom_deg.left"] == pytest.approx(2.6)
+    assert spread["stride_length_m"] == 0.0
+    assert measure_spread(records[:1] + records[2:]) is None  # one usable start: no spread to speak of
+    assert keep_best([_record("locked", None, False, 0.02, 10.0), _record("reference", 0.01, False, 0.02, 10.0)]) == 0
+    records[1].kept = True
+    text = spread_text(SettingResult(index=3, label="k_a=30 deg", parameters={"k_a": 30.0}, status="solved",
+                                     starts=records, spread=spread))
+    assert "best of 2 usable start(s) of 3" in text and "from reference" in text
+    assert "clearance 0.15 cm" in text and "hip ROM 2.60 deg" in text
+
+
+@pytest.mark.slow  # real solves: slow tier
+@needs_engine
+def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_knee(small_sweep, sci, kafo_cache):
+    first, _ = small_sweep  # the same locked knee and k_a 30 (coarse mesh), solved once from one start each
+    store = ResultStore(kafo_cache)
+    best = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True)
+    base, s = best.baseline, best.settings[0]
+    assert [r.start for r in base.starts] == ["reference", s.label]
+    assert [r.start for r in s.starts] == ["locked", "reference"]
+    for result, single in ((base, first.baseline), (s, first.settings[0])):
+        assert sum(r.kept for r in result.starts) == 1
+        usable = [r for r in result.starts if r.usable]
+        kept = next(r for r in result.starts if r.kept)
+        assert kept.usable and kept.objective == min(r.objective for r in usable)
+        # the first start is the single-start sweep's own solve: restarting never ends higher than it
+        assert result.starts[0].objective == pytest.approx(
+            store.load_prediction(single.prediction_id).extra["objective"], rel=1e-12)
+        assert kept.measures == result.measures and result.status == "solved"
+        if len(usable) > 1:
+            assert result.spread["stride_length_m"] == pytest.approx(
+                max(r.measures.stride_length_m for r in usable) - min(r.measures.stride_length_m for r in usable))
+    # changes and the score are against the kept locked knee, not the first one
+    assert s.change["stride_length_m"]["absolute"] == pytest.approx(
+        s.measures.stride_length_m - base.measures.stride_length_m)
+    # the best of the starts is stored under its own key and read back, with its starts, without solving
+    assert s.prediction_id == request_key(sci, Device(), s.parameters and expand_grid({"k_a": [30]})[0].knee,
+                                          DEFAULT_PATTERN, "coarse", engine_version(), restarts=True)
+    again = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True)
+    assert again.settings[0].from_cache and again.baseline.from_cache
+    assert again.settings[0].starts == s.starts and again.settings[0].measures == s.measures
+    assert csv_rows(best)[1]["starts"].startswith("best of")

@@ -82,8 +82,22 @@ def test_form_shows_inline_validation(server, page):
     # the thorough choice asks for the configuration of the mesh study, and the API takes it
     page.select_option("#mesh", "dense_support")
     body = page.evaluate("() => buildRequest().body")
-    assert (body["mesh"], body["symmetric"], body["tolerance"]) == ("dense_support", True, 1e-8)
+    assert (body["mesh"], body["symmetric"], body["tolerance"], body["restarts"]) == ("dense_support", True, 1e-8, True)
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
+    # a result solved from several starts lists, per setting, the starts and how far their measures lie apart
+    page.evaluate("""() => {
+      const m = {foot_clearance_m: {right: 0.022, left: 0.022}, stride_length_m: 0.55, cadence_steps_per_min: 21.5,
+                 hip_flexion_rom_deg: {right: 14.8, left: 14.8}};
+      const starts = [{start: "locked", usable: true, kept: false}, {start: "reference", usable: true, kept: true},
+                      {start: "k_a=40 deg", usable: false, kept: false}];
+      const spread = {"foot_clearance_m.right": 0.0015, "foot_clearance_m.left": 0.0004, "stride_length_m": 0,
+                      "cadence_steps_per_min": 0, "hip_flexion_rom_deg.right": 2.6, "hip_flexion_rom_deg.left": 1.0};
+      renderStarts({baseline: {label: "locked", starts: []},
+                    settings: [{label: "k_a=30 deg", measures: m, starts, spread}]});
+    }""")
+    shown = page.text_content("#starts")
+    assert "k_a=30 deg: best of 2 usable start(s) of 3, kept the one from reference" in shown
+    assert "up to 0.15 cm apart" in shown and "up to 2.6°" in shown
 
 
 @pytest.mark.slow  # a real sweep: slow tier

@@ -48,8 +48,9 @@ function buildRequest() {
   const n = Object.values(grid).reduce((acc, v) => acc * (v.length || 0), 1);
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
   const mesh = val("mesh");
-  // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8; README)
-  const accurate = mesh === "dense_support" ? { symmetric: true, tolerance: 1e-8 } : {};
+  // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8), each
+  // prediction the best of several starts (README)
+  const accurate = mesh === "dense_support" ? { symmetric: true, tolerance: 1e-8, restarts: true } : {};
   return { body: { subject, device, grid, pattern: val("pattern"), mesh, ...accurate }, errors, n };
 }
 
@@ -192,10 +193,29 @@ function renderTable(res) {
     + `<th>score</th></tr>${rows.join("")}</table>`;
 }
 
+function renderStarts(res) {
+  // with restarts: how many starts reached a usable optimum and how far apart their measures lie
+  const most = (sp, name) => Math.max(...Object.keys(sp).filter((k) => k.split(".")[0] === name).map((k) => sp[k]));
+  const items = [];
+  for (const s of [res.baseline, ...res.settings]) {
+    if (!s.starts || !s.starts.length) continue;
+    const kept = (s.starts.find((r) => r.kept) || {}).start;
+    let text = `best of ${s.starts.filter((r) => r.usable).length} usable start(s) of ${s.starts.length}, kept the one from ${kept}`;
+    if (s.spread) {
+      text += `; the starts' foot clearances lie up to ${fmt(most(s.spread, "foot_clearance_m"), 2, 100)} cm apart, `
+        + `their hip flexion ROM up to ${fmt(most(s.spread, "hip_flexion_rom_deg"), 1)}°`;
+    }
+    items.push(`<li><b>${esc(s.label)}</b>: ${esc(text)}</li>`);
+  }
+  $("starts").innerHTML = items.length
+    ? `<h3>Solved from several starts</h3><p>Differences this small are within what the model can tell apart.</p><ul>${items.join("")}</ul>`
+    : "";
+}
+
 async function showDashboard(id, res) {
   state.result = res;
   $("dashboard").hidden = false;
-  renderRecommendation(res); renderWarnings(res); renderTable(res);
+  renderRecommendation(res); renderWarnings(res); renderTable(res); renderStarts(res);
   try {
     const r = await fetch(`/v1/sweeps/${id}/figures`);
     if (r.ok) {
