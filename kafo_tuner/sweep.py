@@ -714,18 +714,21 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
     """The further starts of one prediction: (start label, prediction dict; None = the stored reference).
 
     The locked knee starts again from the nearest knee setting. A knee setting starts again from the
-    reference and from the nearest other setting (the locked knee if there is none), so every setting
-    is approached from both sides of the grid.
+    locked knee and from the nearest other setting, so it is approached from both sides of the grid;
+    the reference only when there is no other start. (From the reference, k_a = 30 deg on the
+    dense-support mesh at tolerance 1e-8 had not converged after 20 minutes; from a solved neighbour
+    such solves take one to three.)
     """
     usable = [s for s in solved if s.converged and s.label not in (label, first_start)]
+    near = min((s for s in usable if s.label != BASELINE_LABEL), key=lambda s: _distance(s.params, params),
+               default=None)
     if label == BASELINE_LABEL:
-        near = min(usable, key=lambda s: _distance(s.params, params), default=None)
         return [] if near is None else [(near.label, near.prediction)]
-    starts: list[tuple[str, dict[str, Any] | None]] = [] if first_start == "reference" else [("reference", None)]
-    settings = [s for s in usable if s.label != BASELINE_LABEL]
-    near = min(settings or usable, key=lambda s: _distance(s.params, params), default=None)
+    starts = [(s.label, s.prediction) for s in usable if s.label == BASELINE_LABEL]
     if near is not None:
         starts.append((near.label, near.prediction))
+    if not starts and first_start != "reference":
+        starts.append(("reference", None))
     return starts
 
 
@@ -793,10 +796,24 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
             payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
                        "warm_start": warm, "abort_marker": marker}
             tasks.append((label, start, payload))
-    total = done + len(tasks)
     found: dict[str, list[StartRecord]] = {}
     dicts: dict[tuple[str, str], dict[str, Any]] = {}
-    pending = list(tasks)
+
+    def keep(label: str, start: str, prediction: dict[str, Any] | None, error: str | None) -> StartRecord:
+        record = _start_record(start, prediction, error)
+        found.setdefault(label, []).append(record)
+        if prediction is not None:
+            dicts[(label, start)] = prediction
+        return record
+
+    pending = []
+    for label, start, payload in tasks:  # each restart's solve is stored: a sweep stopped here loses none
+        stored = store.get_prediction_dict(key_of(payload["knee"], start=start))
+        if stored is not None:
+            keep(label, start, stored, None)
+        else:
+            pending.append((label, start, payload))
+    total = done + len(pending)
     while pending or state.running:
         while pending and len(state.running) < runner.capacity:
             label, start, payload = pending.pop(0)
@@ -814,10 +831,11 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
                 outcome = {"error": f"{type(exc).__name__}: {exc}"}
             if outcome.get("aborted"):
                 continue
-            record = _start_record(start, outcome.get("prediction"), outcome.get("error", "unknown error"))
-            found.setdefault(label, []).append(record)
+            record = keep(label, start, outcome.get("prediction"), outcome.get("error", "unknown error"))
             if "prediction" in outcome:
-                dicts[(label, start)] = outcome["prediction"]
+                knee = None if plan is None else plan.knee.model_dump(mode="json")
+                store.put(key_of(knee, start=start), outcome["prediction"],
+                          {**base_request, "knee": knee, "restart_from": start})
             done += 1
             emit(SweepEvent("finished", done, total, f"{label} from {start}", setting=SettingResult(
                 index=None if plan is None else plan.index, label=f"{label} from {start}",
@@ -909,9 +927,9 @@ def sweep(subject: Subject, device: Device | None = None,
     # per label, what a final summary needs: (plan, key, prediction dict, from cache, warm-start label, worker)
     outcomes: dict[str, tuple[PlannedSetting | None, str, dict[str, Any], bool, str | None, str | None]] = {}
 
-    def key_of(knee: Any, best_of_starts: bool = False) -> str:
+    def key_of(knee: Any, best_of_starts: bool = False, start: str | None = None) -> str:
         return request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric, tolerance=tolerance,
-                           restarts=best_of_starts)
+                           restarts=best_of_starts or start is not None, start=start)
 
     def emit(event: SweepEvent) -> None:
         if progress is not None:

@@ -281,19 +281,18 @@ def test_restarts_approach_every_setting_from_the_reference_and_the_other_side()
     solved = [_solved("locked", None), _solved("k_a=20 deg", 20), _solved("k_a=30 deg", 30),
               _solved("k_a=40 deg", 40), _solved("k_a=50 deg", 50, converged=False)]
     params = {s.label: s.params for s in solved}
-    # k_a 30 came from k_a 20: again from the reference and from k_a 40 (its nearest other converged neighbour)
-    assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg", solved)] == \
-        ["reference", "k_a=40 deg"]
-    assert restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg", solved)[0][1] is None
-    # k_a 20 came from the locked knee: the reference and k_a 30; k_a 50's own failed solve is never a start
-    assert [s for s, _ in restart_starts("k_a=20 deg", params["k_a=20 deg"], "locked", solved)] == \
-        ["reference", "k_a=30 deg"]
+    # k_a 30 came from k_a 20: again from the locked knee and from k_a 40 (its nearest other converged neighbour)
+    starts = restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg", solved)
+    assert [s for s, _ in starts] == ["locked", "k_a=40 deg"] and starts[1][1] == {"label": "k_a=40 deg"}
+    # k_a 20 came from the locked knee: k_a 30; k_a 50's own failed solve is never a start
+    assert [s for s, _ in restart_starts("k_a=20 deg", params["k_a=20 deg"], "locked", solved)] == ["k_a=30 deg"]
     assert [s for s, _ in restart_starts("k_a=50 deg", params["k_a=50 deg"], "k_a=40 deg", solved)] == \
-        ["reference", "k_a=30 deg"]
+        ["locked", "k_a=30 deg"]
     # the locked knee, from the reference at first: again from the nearest knee setting
     assert [s for s, _ in restart_starts("locked", _LOCKED_PARAMS, "reference", solved)] == ["k_a=20 deg"]
-    # a grid of one setting: the locked knee is the only other start there is
+    # a grid of one setting, first solved from the locked knee: the reference is the only other start there is
     alone = [_solved("locked", None), _solved("k_a=30 deg", 30)]
+    assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "locked", alone)] == ["reference"]
     assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "reference", alone)] == ["locked"]
 
 
@@ -346,6 +345,9 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
     # the best of the starts is stored under its own key and read back, with its starts, without solving
     assert s.prediction_id == request_key(sci, Device(), s.parameters and expand_grid({"k_a": [30]})[0].knee,
                                           DEFAULT_PATTERN, "coarse", engine_version(), restarts=True)
+    knee = expand_grid({"k_a": [30]})[0].knee  # and so is every restart's own solve, so a stopped sweep loses none
+    assert store.get_prediction_dict(request_key(sci, Device(), knee, DEFAULT_PATTERN, "coarse", engine_version(),
+                                                 start="reference"))["measures"] == s.starts[1].measures.model_dump()
     again = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True)
     assert again.settings[0].from_cache and again.baseline.from_cache
     assert again.settings[0].starts == s.starts and again.settings[0].measures == s.measures
