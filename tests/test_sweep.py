@@ -347,7 +347,8 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
                                           DEFAULT_PATTERN, "coarse", engine_version(), restarts=True)
     knee = expand_grid({"k_a": [30]})[0].knee  # and so is every restart's own solve, so a stopped sweep loses none
     assert store.get_prediction_dict(request_key(sci, Device(), knee, DEFAULT_PATTERN, "coarse", engine_version(),
-                                                 start="reference"))["measures"] == s.starts[1].measures.model_dump()
+                                                 restarts=True, start="reference"))["measures"] == \
+        s.starts[1].measures.model_dump()
     again = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True)
     assert again.settings[0].from_cache and again.baseline.from_cache
     assert again.settings[0].starts == s.starts and again.settings[0].measures == s.measures
