@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
+from .ocp import MESH_SIZES
 
 
 def register(sub) -> None:
@@ -20,10 +21,10 @@ def register(sub) -> None:
     k.add_argument("--tc", type=float, default=None, help="flexion-extension duration, s")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern name")
     p.add_argument("--mesh", default="default",
-                   choices=("coarse", "default", "fine", "very_fine", "dense_support", "dense_support_fine"),
+                   choices=tuple(MESH_SIZES),
                    help="collocation mesh (fine halves every interval of default; for mesh studies: very_fine "
                         "halves fine, dense_support has four times default's intervals per multiple support, "
-                        "dense_support_fine halves dense_support)")
+                        "dense_support_fine halves dense_support, dense_support_very_fine halves that)")
     p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
                    help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
                         "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "

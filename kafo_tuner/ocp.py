@@ -113,9 +113,11 @@ class RowBlock:
 # support (both feet and both crutches down), where the default mesh's stride, cadence and hip ROM move most
 # on halving; symmetric and solved to 1e-8, halving it moved no measure by more than 2 % (README)
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
-              "dense_support": (10, 8), "dense_support_fine": (20, 16)}
+              "dense_support": (10, 8), "dense_support_fine": (20, 16),
+              "dense_support_very_fine": (40, 32)}
 # this mesh is that mesh with every interval cut in two
-_HALVED = {"fine": "default", "very_fine": "fine", "dense_support_fine": "dense_support"}
+_HALVED = {"fine": "default", "very_fine": "fine", "dense_support_fine": "dense_support",
+           "dense_support_very_fine": "dense_support_fine"}
 
 
 def coarser_mesh(mesh: str) -> str | None:

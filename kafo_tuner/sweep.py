@@ -691,6 +691,7 @@ class _Solved:
 class _State:
     todo: list[PlannedSetting]
     solved: list[_Solved] = field(default_factory=list)
+    # future -> (plan, store key, the start it was solved from)
     running: dict[Any, tuple[PlannedSetting | None, str, str | None]] = field(default_factory=dict)
 
     def nearest(self, params: Mapping[str, float]) -> _Solved | None:
@@ -821,10 +822,10 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
             emit(SweepEvent("started", done, total, name))
             fut = runner.submit(payload, lambda it, info, n=name: emit(SweepEvent("iteration", done, total, n,
                                                                                   iteration=it)))
-            state.running[fut] = (outcomes[label][0], outcomes[label][1], f"{label}\0{start}")
+            state.running[fut] = (outcomes[label][0], outcomes[label][1], start)
         for fut in runner.wait_any(list(state.running), timeout=poll):
-            plan, key, tag = state.running.pop(fut)
-            label, start = tag.split("\0")
+            plan, key, start = state.running.pop(fut)
+            label = BASELINE_LABEL if plan is None else plan.label
             try:
                 outcome = fut.result()
             except Exception as exc:  # worker process died, cluster lost the task, ...
