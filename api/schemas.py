@@ -82,19 +82,21 @@ class SweepRequest(BaseModel):
     grid: StrictSweepGrid
     pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
                          json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
-    mesh: Literal["default", "coarse", "fine", "dense_support"] = Field(
+    mesh: Literal["default", "coarse", "fine", "dense_support", "dense_support_fine"] = Field(
         "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); 'fine' "
-                               "(every default interval halved, several minutes a setting); or 'dense_support' "
+                               "(every default interval halved, several minutes a setting); 'dense_support' "
                                "(four times the intervals while both feet and both crutches are down; the mesh "
-                               "study's, with symmetric and tolerance 1e-8).")
+                               "study's, with symmetric and tolerance 1e-8); or 'dense_support_fine' (that mesh "
+                               "halved, where halving again moved no measure by more than 1 %; symmetric, 1e-8).")
     symmetric: bool = Field(False, description="Solve each prediction's first half cycle only; the second is its "
                                                "mirror image, so left and right measures are equal. Needs one knee "
                                                "trajectory for both legs.")
     tolerance: float = Field(1e-4, gt=0, le=1e-2, description="IPOPT's tolerance for every prediction: 1e-4 by "
-                                                              "default; 1e-8 with mesh 'dense_support' and "
+                                                              "default; 1e-8 with the dense_support meshes and "
                                                               "symmetric, as in the mesh study (slower).")
-    restarts: bool = Field(False, description="Solve every prediction again from other starts (the reference, the "
-                                              "next setting), keep the lowest objective and report the spread of "
+    restarts: bool = Field(False, description="Solve every prediction again from other starts (the locked knee, "
+                                              "the next setting; the locked knee also on the mesh that halves this "
+                                              "one, then back), keep the lowest objective and report the spread of "
                                               "the measures over the starts (about three times the work).")
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
 

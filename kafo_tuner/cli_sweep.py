@@ -38,11 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mesh", default="default", choices=MESHES,
                    help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a "
                         "setting; dense_support = four times the intervals per multiple support, for --symmetric "
-                        "--tol 1e-8)")
+                        "--tol 1e-8; dense_support_fine = that halved, where halving again moved no measure by "
+                        "more than 1 %%)")
     _add_solution_args(p, each="of each ")
     p.add_argument("--restarts", action="store_true",
-                   help="solve every prediction again from other starts (the reference, the next setting) and keep "
-                        "the lowest objective; reports the spread of the measures over the starts (about 3x slower)")
+                   help="solve every prediction again from other starts (the locked knee, the next setting; the "
+                        "locked knee also on the mesh that halves --mesh and back) and keep the lowest objective; "
+                        "reports the spread of the measures over the starts (about 3x slower)")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")

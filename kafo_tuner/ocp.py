@@ -125,6 +125,11 @@ def coarser_mesh(mesh: str) -> str | None:
     return _HALVED.get(mesh)
 
 
+def finer_mesh(mesh: str) -> str | None:
+    """The mesh that halves every interval of ``mesh`` (``"default"`` -> ``"fine"``), or None."""
+    return next((fine for fine, coarse in _HALVED.items() if coarse == mesh), None)
+
+
 def _swing_split(n: int, knee_cycle_s: float, rest_max_s: float) -> tuple[int, int]:
     """Intervals of a leg swing's knee cycle and of its rest, in proportion to their longest durations.
 

@@ -60,7 +60,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             progress: ProgressFn | None = None, cost: Mapping[str, float] | None = None,
             reference: ReferenceCycle | None = None, log: Callable[[str], None] = lambda s: None,
             ipopt_options: dict | None = None, collocation: str = "trapezoidal",
-            symmetric: bool = False) -> Prediction:
+            symmetric: bool = False, via_mesh: str | None = None) -> Prediction:
     """Predict one gait cycle; ``knee=None`` is the locked knee. Never raises for a solver failure.
 
     ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
@@ -77,9 +77,19 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ``extra["stages"]`` (with their measures) and counted in ``iterations`` and ``solve_time_s``.
     ``symmetric=True`` solves the first half cycle only; the second is its mirror image (``mirror.py``),
     so one knee setting serves both legs and the problem has half the size.
+    ``via_mesh`` solves the prediction on that mesh first (from ``warm_start``, or as ``predict`` would
+    without one) and starts from its solution: an optimum of the finer mesh brought back to this one.
     """
     device = device or Device()
     staged = None  # the earlier solve this prediction continues from; its work counts as this prediction's
+    if via_mesh is not None and via_mesh != mesh:
+        # the dense_support locked knee from the reference ends in an optimum with no counterpart on the halved
+        # mesh (clearance -24 %); brought back from the halved mesh's solution it ends lower (objective 0.010785
+        # against 0.011062) in one that halving moves by 0.7 % (README, Known limitations (4))
+        log(f"predict: first on the {via_mesh} mesh, then back on the {mesh} mesh from that solution")
+        warm_start = predict(subject, device, knee, pattern, warm_start, via_mesh, progress, cost, reference, log,
+                             ipopt_options, collocation, symmetric)
+        staged = warm_start
     coarser = coarser_mesh(mesh)
     if warm_start is None and coarser is not None:
         # the reference is laid out on the default mesh; a finer mesh started from it took 1,242 iterations

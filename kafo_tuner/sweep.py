@@ -25,7 +25,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal, Mapping, Protocol
+from typing import Any, Callable, Literal, Mapping, NamedTuple, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -41,7 +41,8 @@ MAX_SETTINGS = 48
 DEFAULT_PATTERN = "four_point_alternating"
 # meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting);
 # dense_support = four times the intervals per multiple support (the mesh study's, with symmetric and tolerance 1e-8)
-MESHES = ("default", "coarse", "fine", "dense_support")
+# dense_support_fine = dense_support halved: on it halving moved no measure by more than 1 % (README)
+MESHES = ("default", "coarse", "fine", "dense_support", "dense_support_fine")
 BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.
 KNEE_DEFAULTS: dict[str, float] = {"k_a": 30.0, **{p: float(KneeTrajectory.model_fields[p].default)
@@ -405,7 +406,8 @@ def solve_request(payload: Mapping[str, Any],
         tol = payload.get("tolerance")
         pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
                        mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)),
-                       ipopt_options=None if tol is None else tolerance_options(float(tol)))
+                       ipopt_options=None if tol is None else tolerance_options(float(tol)),
+                       via_mesh=payload.get("via_mesh"))
         return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
     except Exception as exc:  # reported per setting, the sweep goes on
         if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):
@@ -710,12 +712,23 @@ class _State:
 
 # ============================================================================ restarts (best of several starts)
 
-def restart_starts(label: str, params: Mapping[str, float], first_start: str,
-                   solved: list[_Solved]) -> list[tuple[str, dict[str, Any] | None]]:
-    """The further starts of one prediction: (start label, prediction dict; None = the stored reference).
+class Start(NamedTuple):
+    """One further start of a prediction: its label, the prediction dict it starts from (None: as ``predict``
+    would without one) and the mesh solved on first (``predict(via_mesh=...)``; None: none)."""
 
-    The locked knee starts again from the nearest knee setting. A knee setting starts again from the
-    locked knee and from the nearest other setting, so it is approached from both sides of the grid;
+    label: str
+    prediction: dict[str, Any] | None
+    via_mesh: str | None = None
+
+
+def restart_starts(label: str, params: Mapping[str, float], first_start: str,
+                   solved: list[_Solved], finer_mesh: str | None = None) -> list[Start]:
+    """The further starts of one prediction.
+
+    The locked knee starts again from the nearest knee setting and, given ``finer_mesh`` (the mesh that
+    halves the sweep's), from its own solution solved on that mesh and brought back: on ``dense_support``,
+    of a sweep's starts only that one reached a locked-knee optimum that survives halving. A knee setting starts again from
+    the locked knee and from the nearest other setting, so it is approached from both sides of the grid;
     the reference only when there is no other start. (From the reference, k_a = 30 deg on the
     dense-support mesh at tolerance 1e-8 had not converged after 20 minutes; from a solved neighbour
     such solves take one to three.)
@@ -724,12 +737,16 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
     near = min((s for s in usable if s.label != BASELINE_LABEL), key=lambda s: _distance(s.params, params),
                default=None)
     if label == BASELINE_LABEL:
-        return [] if near is None else [(near.label, near.prediction)]
-    starts = [(s.label, s.prediction) for s in usable if s.label == BASELINE_LABEL]
+        starts = [] if near is None else [Start(near.label, near.prediction)]
+        if finer_mesh is not None:
+            own = next((s.prediction for s in solved if s.label == label and s.converged), None)
+            starts.append(Start(f"the {finer_mesh} mesh", own, finer_mesh))
+        return starts
+    starts = [Start(s.label, s.prediction) for s in usable if s.label == BASELINE_LABEL]
     if near is not None:
-        starts.append((near.label, near.prediction))
+        starts.append(Start(near.label, near.prediction))
     if not starts and first_start != "reference":
-        starts.append(("reference", None))
+        starts.append(Start("reference", None))
     return starts
 
 
@@ -787,16 +804,19 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
     Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
     ``extra["spread"]``. Returns True if the sweep was stopped meanwhile.
     """
+    from .ocp import finer_mesh  # the solver's modules load only where a sweep solves
+
+    finer = finer_mesh(base_request["mesh"])
     tasks: list[tuple[str, str, dict[str, Any]]] = []
     for label, (plan, key, pred, _, warm_label, _) in outcomes.items():
         knee = None if plan is None else plan.knee
         if key == key_of(knee, True):
             continue  # read back as the best of its starts
         params = _LOCKED_PARAMS if plan is None else plan.parameters
-        for start, warm in restart_starts(label, params, warm_label or "reference", state.solved):
+        for start in restart_starts(label, params, warm_label or "reference", state.solved, finer):
             payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
-                       "warm_start": warm, "abort_marker": marker}
-            tasks.append((label, start, payload))
+                       "warm_start": start.prediction, "via_mesh": start.via_mesh, "abort_marker": marker}
+            tasks.append((label, start.label, payload))
     found: dict[str, list[StartRecord]] = {}
     dicts: dict[tuple[str, str], dict[str, Any]] = {}
 

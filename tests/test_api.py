@@ -88,7 +88,7 @@ BAD = [
     ({"subject": SCI, "grid": {"k_a": list(range(0, 70, 10)), "t_c": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]}},
      ["grid"], f"at most {MAX_SETTINGS}"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "pattern": "moonwalk"}, ["pattern"], "unknown crutch pattern"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "ultra"}, ["mesh"], "'fine' or 'dense_support'"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "ultra"}, ["mesh"], "'dense_support' or 'dense_support_fine'"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "tolerance": 0}, ["tolerance"], "greater than 0"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "tolerance": 0.5}, ["tolerance"], "less than or equal to 0.01"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "restarts": "twice"}, ["restarts"], "valid boolean"),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kafo_tuner import KneeTrajectory, PerLegKnee
-from kafo_tuner.ocp import build_mesh
+from kafo_tuner.ocp import build_mesh, coarser_mesh, finer_mesh
 from kafo_tuner.patterns import load_pattern
 
 PATTERN = load_pattern("four_point_alternating")
@@ -16,13 +16,20 @@ CYCLE_S = 4.3  # about the default SCI subject's reference cycle
 @pytest.mark.parametrize("knee", [None, KneeTrajectory(k_a=30), KneeTrajectory(k_a=40, t_c=0.5),
                                   PerLegKnee(right=KneeTrajectory(k_a=30), left=None)])
 @pytest.mark.parametrize("coarser, finer", [("default", "fine"), ("fine", "very_fine"),
-                                            ("dense_support", "dense_support_fine")])
+                                            ("dense_support", "dense_support_fine"),
+                                            ("dense_support_fine", "dense_support_very_fine")])
 def test_each_finer_mesh_halves_every_interval_of_the_one_before(knee, coarser, finer):
+    assert coarser_mesh(finer) == coarser and finer_mesh(coarser) == finer
     default, fine = build_mesh(PATTERN, CYCLE_S, knee, coarser), build_mesh(PATTERN, CYCLE_S, knee, finer)
     assert [2 * s.n for s in default.segments] == [s.n for s in fine.segments]
     assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in fine.segments]
     durations = [s.duration_guess for s in default.segments]
     np.testing.assert_allclose(fine.node_times(durations)[::2], default.node_times(durations), atol=1e-12)
+
+
+def test_meshes_without_a_halving_have_no_finer_mesh():
+    assert finer_mesh("coarse") is None and finer_mesh("very_fine") is None
+    assert finer_mesh("dense_support_very_fine") is None and coarser_mesh("dense_support") is None
 
 
 @pytest.mark.parametrize("mesh", ["coarse", "default", "fine"])

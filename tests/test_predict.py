@@ -76,6 +76,21 @@ def test_flexed_knee_changes_the_gait(locked, flexed):
     assert set(change) >= {"stride_length_m", "cadence_steps_per_min"}
 
 
+def test_a_prediction_via_another_mesh_ends_on_its_own_mesh_and_counts_both_solves(sci_subject, locked):
+    """``via_mesh``: the default mesh first (from the coarse locked knee), then the coarse mesh from there.
+
+    Each solve is cut at 3 iterations (a converged default-mesh stage takes minutes): what is asserted is
+    the staging, that both solves ran and count as the prediction's work, and that the answer says it is
+    not converged."""
+    back = predict(sci_subject, mesh="coarse", warm_start=locked, via_mesh="default",
+                   ipopt_options={"ipopt.max_iter": 3})
+    (stage,) = back.extra["stages"]
+    assert stage["mesh"] == "default" and stage["iterations"] == 3 and not stage["converged"]
+    assert back.mesh == "coarse" and back.q.shape[0] - 1 == 28  # 6 per swing, 1 per multiple support
+    assert back.iterations == 6 and back.solve_time_s > stage["solve_time_s"] > 0
+    assert not back.converged and not back.usable
+
+
 def test_failed_solve_is_reported_not_raised(sci_subject, locked):
     """A solve that stops early (a 1 N m motor, 50 degrees, 150 iterations) is an answer, flagged, with evidence.
 

@@ -283,17 +283,26 @@ def test_restarts_approach_every_setting_from_the_reference_and_the_other_side()
     params = {s.label: s.params for s in solved}
     # k_a 30 came from k_a 20: again from the locked knee and from k_a 40 (its nearest other converged neighbour)
     starts = restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg", solved)
-    assert [s for s, _ in starts] == ["locked", "k_a=40 deg"] and starts[1][1] == {"label": "k_a=40 deg"}
+    assert [s.label for s in starts] == ["locked", "k_a=40 deg"] and starts[1].prediction == {"label": "k_a=40 deg"}
     # k_a 20 came from the locked knee: k_a 30; k_a 50's own failed solve is never a start
-    assert [s for s, _ in restart_starts("k_a=20 deg", params["k_a=20 deg"], "locked", solved)] == ["k_a=30 deg"]
-    assert [s for s, _ in restart_starts("k_a=50 deg", params["k_a=50 deg"], "k_a=40 deg", solved)] == \
+    assert [s.label for s in restart_starts("k_a=20 deg", params["k_a=20 deg"], "locked", solved)] == ["k_a=30 deg"]
+    assert [s.label for s in restart_starts("k_a=50 deg", params["k_a=50 deg"], "k_a=40 deg", solved)] == \
         ["locked", "k_a=30 deg"]
     # the locked knee, from the reference at first: again from the nearest knee setting
-    assert [s for s, _ in restart_starts("locked", _LOCKED_PARAMS, "reference", solved)] == ["k_a=20 deg"]
+    assert [s.label for s in restart_starts("locked", _LOCKED_PARAMS, "reference", solved)] == ["k_a=20 deg"]
+    # given the mesh that halves the sweep's: also its own solution solved there first and brought back
+    fine = restart_starts("locked", _LOCKED_PARAMS, "reference", solved, "dense_support_fine")
+    assert fine[1] == ("the dense_support_fine mesh", {"label": "locked"}, "dense_support_fine")
+    assert [s.via_mesh for s in fine] == [None, "dense_support_fine"]
+    failed = [_solved("locked", None, converged=False)] + solved[1:]  # as predict would, from nothing
+    assert restart_starts("locked", _LOCKED_PARAMS, "reference", failed, "fine")[1].prediction is None
+    # only the locked knee goes by the finer mesh (one solve per sweep, and every change is against it)
+    assert all(s.via_mesh is None for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg",
+                                                            solved, "dense_support_fine"))
     # a grid of one setting, first solved from the locked knee: the reference is the only other start there is
     alone = [_solved("locked", None), _solved("k_a=30 deg", 30)]
-    assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "locked", alone)] == ["reference"]
-    assert [s for s, _ in restart_starts("k_a=30 deg", params["k_a=30 deg"], "reference", alone)] == ["locked"]
+    assert [s.label for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "locked", alone)] == ["reference"]
+    assert [s.label for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "reference", alone)] == ["locked"]
 
 
 def _record(start: str, objective: float | None, usable: bool, clear_m: float, hip_deg: float) -> StartRecord:

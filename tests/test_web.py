@@ -84,6 +84,12 @@ def test_form_shows_inline_validation(server, page):
     body = page.evaluate("() => buildRequest().body")
     assert (body["mesh"], body["symmetric"], body["tolerance"], body["restarts"]) == ("dense_support", True, 1e-8, True)
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
+    # the converged choice: that mesh halved, tight, one start each
+    page.select_option("#mesh", "dense_support_fine")
+    body = page.evaluate("() => buildRequest().body")
+    assert (body["mesh"], body["symmetric"], body["tolerance"]) == ("dense_support_fine", True, 1e-8)
+    assert "restarts" not in body
+    assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
     # a result solved from several starts lists, per setting, the starts and how far their measures lie apart
     page.evaluate("""() => {
       const m = {foot_clearance_m: {right: 0.022, left: 0.022}, stride_length_m: 0.55, cadence_steps_per_min: 21.5,

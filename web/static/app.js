@@ -49,8 +49,10 @@ function buildRequest() {
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
   const mesh = val("mesh");
   // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8), each
-  // prediction the best of several starts (README)
-  const accurate = mesh === "dense_support" ? { symmetric: true, tolerance: 1e-8, restarts: true } : {};
+  // prediction the best of several starts; converged: that mesh halved, one start each (README)
+  const ACCURATE = { dense_support: { symmetric: true, tolerance: 1e-8, restarts: true },
+                     dense_support_fine: { symmetric: true, tolerance: 1e-8 } };
+  const accurate = ACCURATE[mesh] || {};
   return { body: { subject, device, grid, pattern: val("pattern"), mesh, ...accurate }, errors, n };
 }
 
