@@ -1,7 +1,7 @@
 """Prediction speed: locked knee from the stored reference, then k_a = 30 deg warm-started.
 
 Prints iterations, wall time and time per iteration (default SCI subject, default mesh).
-Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support] [--symmetric] [--tol 1e-8]
+Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support|dense_support_fine] [--symmetric] [--tol 1e-8]
 (``--symmetric``: the half-cycle problem, the other half its mirror image; ``--tol``: IPOPT's tolerance
 and constraint-violation tolerance, acceptable levels ten times looser; default the library's 1e-4.)
 """

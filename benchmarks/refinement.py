@@ -14,7 +14,8 @@ mesh's locked knee (what a sweep does on that mesh); it also prints the sweep's 
 Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--from-locked]
      [--collocation constant_rates] [--tol 1e-8] [--symmetric] [--start solution.json] [--save-dir DIR]
      (the mesh study of README's Known limitations (4): --symmetric --tol 1e-8 --meshes
-     dense_support,dense_support_fine, with --from-locked for the sweep protocol)
+     dense_support,dense_support_fine, with --from-locked for the sweep protocol; the converged mesh's check:
+     --symmetric --tol 1e-8 --from-locked --meshes dense_support_fine,dense_support_very_fine, about 45 minutes)
 """
 
 from __future__ import annotations
