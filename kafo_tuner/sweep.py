@@ -727,8 +727,9 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
 
     The locked knee starts again from the nearest knee setting and, given ``finer_mesh`` (the mesh that
     halves the sweep's), from its own solution solved on that mesh and brought back: on ``dense_support``,
-    of a sweep's starts only that one reached a locked-knee optimum that survives halving. A knee setting starts again from
-    the locked knee and from the nearest other setting, so it is approached from both sides of the grid;
+    of a sweep's starts only that one reached a locked-knee optimum that survives halving. A knee setting
+    starts again from the locked knee and from the nearest other setting, so it is approached from both
+    sides of the grid;
     the reference only when there is no other start. (From the reference, k_a = 30 deg on the
     dense-support mesh at tolerance 1e-8 had not converged after 20 minutes; from a solved neighbour
     such solves take one to three.)
