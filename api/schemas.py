@@ -11,7 +11,7 @@ from kafo_tuner.knee import KneeTrajectory
 from kafo_tuner.patterns import available_patterns
 from kafo_tuner.subject import Device, Subject
 from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, LegGrid, SweepGrid, SweepResult,
-                              Thresholds, require_valid)
+                              Thresholds, planned_predictions, require_valid)
 
 JobStatusName = Literal["queued", "running", "done", "failed", "cancelled"]
 
@@ -118,8 +118,8 @@ class SweepRequest(BaseModel):
 
     @property
     def total_predictions(self) -> int:
-        """Locked-knee baseline plus one per setting."""
-        return 1 + self.grid.size
+        """Locked-knee baseline plus one per setting, and with restarts their further starts (``planned_predictions``)."""
+        return planned_predictions(self.grid.size, self.restarts, self.mesh)
 
 
 class Progress(BaseModel):

@@ -16,6 +16,8 @@ Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--
      (the mesh study of README's Known limitations (4): --symmetric --tol 1e-8 --meshes
      dense_support,dense_support_fine, with --from-locked for the sweep protocol; the converged mesh's check:
      --symmetric --tol 1e-8 --from-locked --meshes dense_support_fine,dense_support_very_fine, about 45 minutes)
+     ``--study-mesh 16x8`` instead of ``--meshes``: a mesh of 16 intervals per swing and 8 per multiple support
+     and its halving (``ocp.add_study_mesh``), for meshes the library does not name (README's candidates).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from pathlib import Path
 from mesh_study import _change, _flat, _progress
 
 from kafo_tuner import KneeTrajectory, Subject, predict
-from kafo_tuner.ocp import MESH_SIZES
+from kafo_tuner.ocp import MESH_SIZES, add_study_mesh
 from kafo_tuner.solve import tolerance_options
 from kafo_tuner.prediction import Prediction
 from kafo_tuner.sweep import score_components
@@ -78,8 +80,16 @@ def main() -> None:
                          "locked knee, as a sweep would (default: refine the k_a solution itself)")
     ap.add_argument("--symmetric", action="store_true", help="solve half the cycle, the other half its mirror image (predict)")
     ap.add_argument("--save-dir", type=Path, default=None, help="write each step's prediction there as JSON")
+    ap.add_argument("--study-mesh", metavar="SWINGxSUPPORT", default=None,
+                    help="instead of --meshes: this many intervals per swing and per multiple support, then halved "
+                         "(e.g. 16x8)")
     args = ap.parse_args()
     meshes = args.meshes.split(",")
+    if args.study_mesh is not None:
+        try:
+            meshes = list(add_study_mesh(*(int(n) for n in args.study_mesh.lower().split("x", 1))))
+        except (TypeError, ValueError) as err:
+            ap.error(f"--study-mesh {args.study_mesh!r}: give two positive integers as SWINGxSUPPORT, e.g. 16x8 ({err})")
     unknown = [m for m in meshes if m not in MESH_SIZES]
     if unknown:
         ap.error(f"unknown mesh {unknown[0]!r}; choose from {', '.join(MESH_SIZES)}")

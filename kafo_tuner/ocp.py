@@ -109,15 +109,32 @@ class RowBlock:
 
 
 # intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
-# "dense_support" (and its halving): the default mesh's swings with four times its intervals per multiple
+# "dense_support" (and its halvings): the default mesh's swings with four times its intervals per multiple
 # support (both feet and both crutches down), where the default mesh's stride, cadence and hip ROM move most
-# on halving; symmetric and solved to 1e-8, halving it moved no measure by more than 2 % (README)
+# on halving; symmetric and solved to 1e-8, halving "dense_support_fine" moved no measure by more than 1 %, halving
+# "dense_support" moved the knee settings' by up to 4.6 % (README, Known limitations (4))
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 8), "dense_support_fine": (20, 16),
               "dense_support_very_fine": (40, 32)}
 # this mesh is that mesh with every interval cut in two
 _HALVED = {"fine": "default", "very_fine": "fine", "dense_support_fine": "dense_support",
            "dense_support_very_fine": "dense_support_fine"}
+
+
+def add_study_mesh(n_swing: int, n_support: int) -> tuple[str, str]:
+    """Make a mesh of these sizes and the mesh halving it known by name, for mesh studies; returns both names.
+
+    The names are ``"study_{n_swing}x{n_support}"`` and that with ``"_halved"``; adding the same sizes again is a
+    no-op. Only the library sees them: the command line and the API offer their own fixed lists.
+    """
+    if not all(isinstance(n, int) and n >= 1 for n in (n_swing, n_support)):
+        raise ValueError(f"intervals per swing and per multiple support must be positive integers, "
+                         f"got {n_swing!r} and {n_support!r}")
+    name = f"study_{n_swing}x{n_support}"
+    halved = name + "_halved"
+    MESH_SIZES[name], MESH_SIZES[halved] = (n_swing, n_support), (2 * n_swing, 2 * n_support)
+    _HALVED[halved] = name
+    return name, halved
 
 
 def coarser_mesh(mesh: str) -> str | None:

@@ -751,6 +751,21 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
     return starts
 
 
+def planned_predictions(n_settings: int, restarts: bool = False, mesh: str = "default") -> int:
+    """Predictions a sweep of ``n_settings`` knee settings solves when every one converges: the locked-knee baseline
+    and each setting, and with ``restarts`` each one's further starts (``restart_starts``), so that progress is
+    counted against that total from the start. It assumes the settings chained one after another, the first from
+    the locked knee; when several solve at once it can be off by a few, and the restart pass counts exactly."""
+    total = 1 + n_settings
+    if restarts:
+        from .ocp import finer_mesh
+
+        total += (n_settings >= 1) + (finer_mesh(mesh) is not None)  # the locked knee's further starts
+        if n_settings >= 1:  # the first setting: a neighbour (or the reference); the others: the locked knee and
+            total += 1 + (n_settings - 1) * (1 + (n_settings >= 3))  # a neighbour other than the one they came from
+    return total
+
+
 def _start_record(start: str, prediction: Mapping[str, Any] | None, error: str | None = None) -> StartRecord:
     if prediction is None:
         return StartRecord(start=start, status="failed" if error else "cancelled", error=error)
@@ -940,7 +955,7 @@ def sweep(subject: Subject, device: Device | None = None,
     plans = expand_grid(grid)
     results: dict[int, SettingResult] = {p.index: _unsolved(p, "invalid", p.error) for p in plans if p.error}
     state = _State(todo=[p for p in plans if not p.error])
-    total, done = 1 + len(state.todo), 0
+    total, done = planned_predictions(len(state.todo), restarts, mesh), 0
     baseline_pred: Any = None
     baseline_result: SettingResult | None = None
     base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),

@@ -122,6 +122,15 @@ def test_unknown_job_is_404(api_only):
         assert "nope" in r.json()["detail"]
 
 
+def test_a_restart_sweep_is_counted_with_its_further_starts_from_submission(api_only):
+    """Baseline and 2 settings; restarts: the locked knee from a setting and via dense_support_fine, each setting
+    once more (the first from its neighbour, the second from the locked knee): 3 + 2 + 2."""
+    body = {"subject": SCI, "grid": {"k_a": [20, 30]}, "mesh": "dense_support", "restarts": True}
+    created = api_only.post("/v1/sweeps", json=body).json()
+    assert created["progress"]["total"] == 7
+    api_only.post(f"{created['url']}/cancel")
+
+
 def test_submit_list_and_cancel_a_queued_job(api_only):
     r = api_only.post("/v1/sweeps", json={"subject": SCI, "grid": {"k_a": [20, 30]}})
     assert r.status_code == 202

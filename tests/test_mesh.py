@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from kafo_tuner import KneeTrajectory, PerLegKnee
-from kafo_tuner.ocp import build_mesh, coarser_mesh, finer_mesh
+from kafo_tuner import ocp
+from kafo_tuner.ocp import add_study_mesh, build_mesh, coarser_mesh, finer_mesh
 from kafo_tuner.patterns import load_pattern
 
 PATTERN = load_pattern("four_point_alternating")
@@ -30,6 +31,25 @@ def test_each_finer_mesh_halves_every_interval_of_the_one_before(knee, coarser, 
 def test_meshes_without_a_halving_have_no_finer_mesh():
     assert finer_mesh("coarse") is None and finer_mesh("very_fine") is None
     assert finer_mesh("dense_support_very_fine") is None and coarser_mesh("dense_support") is None
+
+
+def test_a_study_mesh_has_its_sizes_per_phase_and_its_halving(monkeypatch):
+    """``add_study_mesh(16, 8)``: 16 intervals in every swing (knee cycle and rest), 8 per multiple support."""
+    monkeypatch.setattr(ocp, "MESH_SIZES", dict(ocp.MESH_SIZES))
+    monkeypatch.setattr(ocp, "_HALVED", dict(ocp._HALVED))
+    name, halved = add_study_mesh(16, 8)
+    assert (name, halved) == ("study_16x8", "study_16x8_halved") == add_study_mesh(16, 8)
+    assert coarser_mesh(halved) == name and finer_mesh(name) == halved
+    for knee in (None, KneeTrajectory(k_a=30, t_c=0.5)):
+        coarse, fine = build_mesh(PATTERN, CYCLE_S, knee, name), build_mesh(PATTERN, CYCLE_S, knee, halved)
+        per_phase: dict[int, int] = {}
+        for seg in coarse.segments:
+            per_phase[seg.phase] = per_phase.get(seg.phase, 0) + seg.n
+        assert sorted(set(per_phase.values())) == [8, 16] and sum(per_phase.values()) == 4 * 16 + 4 * 8
+        assert [2 * s.n for s in coarse.segments] == [s.n for s in fine.segments]
+    for bad in ((0, 8), (16, -1), (16.0, 8)):
+        with pytest.raises(ValueError, match="positive integers"):
+            add_study_mesh(*bad)
 
 
 @pytest.mark.parametrize("mesh", ["coarse", "default", "fine"])

@@ -17,7 +17,7 @@ from kafo_tuner.measures import Bilateral, ClinicalMeasures
 from kafo_tuner.results_store import ResultStore, engine_version, request_key
 from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, SettingResult, StartRecord, SweepGrid, SweepWarning,
                               Thresholds, _LOCKED_PARAMS, _Solved, _State, csv_rows, expand_grid, keep_best,
-                              measure_spread, recommend, require_valid, restart_starts, spread_text, sweep)
+                              measure_spread, planned_predictions, recommend, require_valid, restart_starts, spread_text, sweep)
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -305,6 +305,18 @@ def test_restarts_approach_every_setting_from_the_reference_and_the_other_side()
     assert [s.label for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "reference", alone)] == ["locked"]
 
 
+@pytest.mark.parametrize("n_settings", [0, 1, 2, 4])
+@pytest.mark.parametrize("mesh", ["coarse", "dense_support"])
+def test_the_planned_total_counts_every_start_restart_starts_gives_when_all_converge(n_settings, mesh):
+    """Progress is counted against this total from the first prediction, so it does not jump at the restarts."""
+    solved = [_solved("locked", None)] + [_solved(f"k_a={20 + 10 * i} deg", 20 + 10 * i) for i in range(n_settings)]
+    finer = {"coarse": None, "dense_support": "dense_support_fine"}[mesh]
+    first_start = {s.label: "reference" if i == 0 else solved[i - 1].label for i, s in enumerate(solved)}  # as a sweep chains them
+    restarts = sum(len(restart_starts(s.label, s.params, first_start[s.label], solved, finer)) for s in solved)
+    assert planned_predictions(n_settings, restarts=True, mesh=mesh) == 1 + n_settings + restarts
+    assert planned_predictions(n_settings, restarts=False, mesh=mesh) == 1 + n_settings
+
+
 def _record(start: str, objective: float | None, usable: bool, clear_m: float, hip_deg: float) -> StartRecord:
     return StartRecord(start=start, status="solved" if usable else "not_converged", converged=usable, usable=usable,
                        objective=objective, measures=_measures(clear_m, 0.5, 22.0, hip_deg))
@@ -332,9 +344,13 @@ def test_the_kept_start_is_the_lowest_usable_objective_and_the_spread_spans_the_
 def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_knee(small_sweep, sci, kafo_cache):
     first, _ = small_sweep  # the same locked knee and k_a 30 (coarse mesh), solved once from one start each
     store = ResultStore(kafo_cache)
-    best = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True)
+    events = []
+    best = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True, progress=events.append)
     base, s = best.baseline, best.settings[0]
     assert [r.start for r in base.starts] == ["reference", s.label]
+    # both passes are counted against one total from the first report: two first solves and two restarts
+    assert {e.total for e in events} == {planned_predictions(1, restarts=True, mesh="coarse")} == {4}
+    assert [e.done for e in events if e.kind == "finished"] == [1, 2, 3, 4]
     assert [r.start for r in s.starts] == ["locked", "reference"]
     for result, single in ((base, first.baseline), (s, first.settings[0])):
         assert sum(r.kept for r in result.starts) == 1
