@@ -1,0 +1,66 @@
+"""Slow tier: the full-mesh predictions for the default SCI subject, on the mesh that passes the 2 % criterion.
+
+The locked knee and k_a = 30 deg on ``dense_support_fine`` (20 intervals per swing, 16 per multiple
+support), the half cycle mirrored, IPOPT tolerance 1e-8, as ``benchmarks/predict.py`` runs them: the same
+physical checks as every prediction (prediction_checks), what the configuration promises (equal sides,
+the tolerance reached, the locked knee staged through ``dense_support`` at the default tolerance), and
+the mesh criterion: every clinical measure within 2 % of the halved mesh's (40/32) solution.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from kafo_tuner import KneeTrajectory, predict
+from kafo_tuner.solve import tolerance_options
+from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
+
+pytestmark = pytest.mark.slow
+TIGHT = tolerance_options(1e-8)
+MESH = "dense_support_fine"
+
+# The same two predictions on dense_support_very_fine (every interval of MESH halved, 40/32), from the mesh
+# study (README, Known limitations (4); benchmarks/refinement.py --symmetric --tol 1e-8 --ka 30 --from-locked
+# --meshes dense_support_fine,dense_support_very_fine): clearance cm, stride m, cadence steps/min, hip ROM deg.
+HALVED = {"locked": (1.664, 0.399, 29.79, 10.55), "flexed": (2.522, 0.551, 21.54, 14.80)}
+
+
+@pytest.fixture(scope="module")
+def locked(sci_subject):
+    return predict(sci_subject, mesh=MESH, symmetric=True, ipopt_options=TIGHT)
+
+
+@pytest.fixture(scope="module")
+def flexed(sci_subject, locked):
+    return predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh=MESH, warm_start=locked,
+                   symmetric=True, ipopt_options=TIGHT)
+
+
+@pytest.fixture(params=["locked", "flexed"])
+def pred(request):
+    return request.getfixturevalue(request.param)
+
+
+def test_tolerance_reached_and_sides_equal(pred):
+    assert pred.converged and pred.extra["max_constraint_violation"] <= 1e-7
+    m = pred.measures
+    assert m.foot_clearance_m.right == pytest.approx(m.foot_clearance_m.left, rel=1e-9)
+    assert m.hip_flexion_rom_deg.right == pytest.approx(m.hip_flexion_rom_deg.left, rel=1e-9)
+
+
+def test_locked_knee_is_staged_through_the_coarser_mesh_at_the_default_tolerance(locked):
+    """From the reference: dense_support to 1e-4, then to 1e-8, then refined onto the halved mesh."""
+    loose, tight = locked.extra["stages"]
+    assert [s["mesh"] for s in (loose, tight)] == ["dense_support", "dense_support"]
+    assert loose["converged"] and tight["converged"]
+    assert locked.extra["refinement"]["from_mesh"] == "dense_support"
+    assert locked.iterations > loose["iterations"] + tight["iterations"]  # the stages count as the prediction's
+
+
+@pytest.mark.parametrize("name", ["locked", "flexed"])
+def test_halving_the_interval_moves_no_measure_more_than_2_percent(name, request):
+    pred = request.getfixturevalue(name)
+    m = pred.measures
+    ours = (100 * m.foot_clearance_m.right, m.stride_length_m, m.cadence_steps_per_min, m.hip_flexion_rom_deg.right)
+    for label, value, halved in zip(("clearance", "stride", "cadence", "hip ROM"), ours, HALVED[name]):
+        assert value == pytest.approx(halved, rel=0.02), (label, value, halved)
