@@ -63,8 +63,13 @@ class Prediction:
 
     # ----- JSON form ---------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe dictionary (lists of floats); ``from_dict`` reverses it."""
-        arr = lambda a: np.asarray(a, float).round(9).tolist()  # noqa: E731
+        """JSON-safe dictionary (lists of floats); ``from_dict`` reverses it exactly.
+
+        Full precision, not rounded: a sweep hands each setting its warm start in this form, and on
+        ``dense_support_fine`` a start rounded to 1e-9 took k_a = 20 deg from 288 iterations to none
+        converged in 1,500 (the solves are that sensitive to their start: README, Known limitations (1)).
+        """
+        arr = lambda a: np.asarray(a, float).tolist()  # noqa: E731
         return {
             "converged": self.converged, "status": self.status, "iterations": self.iterations,
             "solve_time_s": self.solve_time_s, "usable": self.usable, "infeasible_reason": self.infeasible_reason,

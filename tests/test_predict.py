@@ -55,7 +55,9 @@ def test_opensim_files_and_json_round_trip(pred, tmp_path):
     j = labels.index("foot_r_force_vy")
     np.testing.assert_allclose(data[:, j], pred.grf["foot_r"][:, 1], rtol=1e-6, atol=1e-5)
     back = Prediction.from_dict(json.loads(json.dumps(pred.to_dict())))
-    np.testing.assert_allclose(back.q, pred.q, atol=1e-8)
+    for name in ("time", "q", "qd", "qdd", "tau", "durations"):  # bit for bit: a sweep warm-starts from this form
+        assert np.array_equal(getattr(back, name), getattr(pred, name)), name
+    assert all(np.array_equal(back.grf[c], pred.grf[c]) for c in pred.grf)
     assert back.measures == pred.measures and back.usable == pred.usable
 
 
