@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
 from .ocp import MESH_SIZES
+from .prediction import Prediction
 
 
 def register(sub) -> None:
@@ -82,6 +83,15 @@ def cmd_predict(args: argparse.Namespace) -> int:
                                              "knee_peak_torque_nm", "infeasible_reason")}, indent=2))
     print(f"wrote {out}/{stem}_kinematics.mot, {stem}_ground_reactions.sto, {stem}.json, {stem}.html", file=sys.stderr)
     if not pred.usable:
-        print(f"prediction is not usable: {pred.infeasible_reason or pred.status}; check={pred.check}", file=sys.stderr)
+        print(f"prediction is not usable: {_not_usable_reason(pred)}; check={pred.check}", file=sys.stderr)
         return EXIT_FAILED
     return 0
+
+
+def _not_usable_reason(pred: Prediction) -> str:
+    """One line on why a prediction is not usable: infeasible, not converged, or failed the independent check."""
+    if pred.infeasible_reason:
+        return pred.infeasible_reason
+    if not pred.converged:
+        return f"the solver did not converge (IPOPT: {pred.status}, {pred.iterations} iterations)"
+    return "the independent check failed"

@@ -39,6 +39,10 @@ REFINE_START = {"ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_fr
 # objective changed by at most 2 %; where it left (locked knee, fine -> very_fine), +67 %, clearance +68 %.
 OBJECTIVE_RISE_LIMIT = 0.10  # then solved once more with the coarser solution's multipliers (refine.py)
 
+# IPOPT stops that report local infeasibility; a stop for iterations, time or a too-small step says nothing
+# about whether the setting can be walked
+INFEASIBLE_STATUSES = frozenset({"Infeasible_Problem_Detected", "Restoration_Failed"})
+
 _NODE_CACHE: dict[str, NodeFunctions] = {}
 
 
@@ -66,7 +70,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
 
     The result carries ``converged``, ``status`` and the independent ``check``; a setting the
-    motor or the hips cannot produce ends with ``infeasible_reason`` set. ``collocation`` is
+    motor or the hips cannot produce ends with ``infeasible_reason`` set (``_infeasibility_evidence``); a solve
+    that only ran out of iterations leaves it None. ``collocation`` is
     ``"trapezoidal"``, ``"hermite_simpson"`` (each interval's midpoint a collocation point too) or
     ``"constant_rates"`` (jerk and torque rate held over each interval, the states integrated exactly,
     contact also held halfway through each interval; solved from a trapezoidal solution first unless
@@ -348,9 +353,7 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         measures = measures_between_nodes(model, time, sol.q, sol.qd, stance)
     except ValueError as err:  # a degenerate cycle: keep the result, say why no measures
         check["measures_error"] = str(err)
-    infeasible = None
-    if not out.converged:
-        infeasible = _infeasibility_evidence(out.status, check, device, limits, knee)
+    infeasible = None if out.converged else _infeasibility_evidence(out.status, check, device, limits, knee)
     return Prediction(
         converged=out.converged, status=out.status, iterations=out.iterations, solve_time_s=out.solve_time_s,
         time=time, q=sol.q, qd=sol.qd, qdd=sol.qdd, tau=sol.tau, grf=grf, grf_moments=moments, grf_points=points,
@@ -368,10 +371,24 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
 
 
 def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits: Mapping[str, float],
-                            knee: KneeSetting) -> str:
-    """Why the solver stopped: the torques the last iterate's motion demands (recomputed by Pinocchio) vs their bounds."""
+                            knee: KneeSetting) -> str | None:
+    """Why a solve that stopped short says the setting cannot be walked, or None when nothing says so.
+
+    Evidence is an IPOPT stop for local infeasibility, or a torque the last iterate's motion demands
+    (recomputed by Pinocchio) above its bound. A stop for iterations or time with every torque within its
+    bound is only a failure to converge: on the converged mesh a start 5e-10 away from the sweep's ran to
+    1,500 iterations where the exact one converged in 288 (README, Known limitations (1)).
+    """
+    over = _torques_over_bounds(check.get("torque_demand_nm", {}), device, limits)
+    if not over and status not in INFEASIBLE_STATUSES:
+        return None
+    evidence = "; ".join(over) if over else "no torque above its bound at the last iterate"
+    return f"no feasible gait found for {describe_setting(knee)} (IPOPT: {status}); {evidence}"
+
+
+def _torques_over_bounds(demand: Mapping[str, float], device: Device, limits: Mapping[str, float]) -> list[str]:
+    """Each knee or hip torque the motion demands above the motor limit or the hip capacity bound (N m)."""
     over = []
-    demand = check.get("torque_demand_nm", {})
     for k in KNEES:
         need = demand.get(k, 0.0)
         if need > device.knee_motor_peak_torque_nm:
@@ -380,9 +397,7 @@ def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits:
         need = demand.get(h, 0.0)
         if need > lim:
             over.append(f"{h} needs {need:.1f} N m, above the hip capacity bound {lim:.1f} N m")
-    evidence = "; ".join(over) if over else "no torque above its bound at the last iterate"
-    setting = describe_setting(knee)
-    return f"no feasible gait found for {setting} (IPOPT: {status}); {evidence}"
+    return over
 
 
 def _knee_targets(setting: KneeSetting, time: np.ndarray, stance: Mapping[str, np.ndarray]) -> dict:
