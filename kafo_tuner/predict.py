@@ -376,8 +376,8 @@ def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits:
 
     Evidence is an IPOPT stop for local infeasibility, or a torque the last iterate's motion demands
     (recomputed by Pinocchio) above its bound. A stop for iterations or time with every torque within its
-    bound is only a failure to converge: on the converged mesh a start 5e-10 away from the sweep's ran to
-    1,500 iterations where the exact one converged in 288 (README, Known limitations (1)).
+    bound is only a failure to converge: where IPOPT ends depends on where it starts (README, Known
+    limitations (1)), so such a stop says nothing about the setting.
     """
     over = _torques_over_bounds(check.get("torque_demand_nm", {}), device, limits)
     if not over and status not in INFEASIBLE_STATUSES:
