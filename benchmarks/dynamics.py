@@ -13,14 +13,11 @@ import casadi as ca
 import numpy as np
 
 from kafo_tuner import Subject, build_model
+from timing import seconds_per_call
 
 
 def _time_call(fn, args, repeat: int = 2000) -> float:
-    fn(*args)
-    t0 = time.perf_counter()
-    for _ in range(repeat):
-        fn(*args)
-    return (time.perf_counter() - t0) / repeat
+    return seconds_per_call(fn, args, repeat)
 
 
 def main() -> None:

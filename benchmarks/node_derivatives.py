@@ -25,6 +25,7 @@ import numpy as np
 from kafo_tuner import Subject
 from kafo_tuner.model import build_model
 from kafo_tuner.ocp import NodeFunctions
+from timing import seconds_per_call
 
 
 def node_derivatives() -> tuple[ca.Function, ca.Function, ca.Function]:
@@ -41,11 +42,7 @@ def node_derivatives() -> tuple[ca.Function, ca.Function, ca.Function]:
 
 def mean_time(fn: ca.Function, args: list[np.ndarray], repeats: int = 5) -> float:
     """Seconds per call, after one call to warm up."""
-    fn(*args)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn(*args)
-    return (time.perf_counter() - t0) / repeats
+    return seconds_per_call(fn, args, repeats)
 
 
 def main() -> int:

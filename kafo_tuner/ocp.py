@@ -598,7 +598,10 @@ class CrutchOCP:
 
         # per-node model functions, mapped over nodes 0..N-1 (node N is node 0, or its mirror, by periodicity)
         nodes = self.nodes.eval.map(N, "serial")
-        out = nodes(Q[:, :N], QD[:, :N], QDD[:, :N], TAU[:, :N], GRF[:, :N])
+        node_in = (Q[:, :N], QD[:, :N], QDD[:, :N], TAU[:, :N], GRF[:, :N])
+        out = nodes(*node_in)
+        # every call of the node function (inputs, outputs): derivatives.py differentiates through them by hand
+        self.node_calls = [(node_in, out)]
         (pelvis_res, tau_mis, grf_mis, h_r, h_l, tip_h, slip, lateral, forward, costs) = out
         self.node_out = out
         b = self.spec.bounds
@@ -610,7 +613,9 @@ class CrutchOCP:
         if self.hs:
             Qm, QDm, QDDm = (full(mphys, n, r, self.p_knee_mid) for r, n in enumerate(("q", "qd", "qdd")))
             self.Qm = Qm
-            mid_out = nodes(Qm, QDm, QDDm, mphys["tau"], mphys["grf"])
+            mid_in = (Qm, QDm, QDDm, mphys["tau"], mphys["grf"])
+            mid_out = nodes(*mid_in)
+            self.node_calls.append((mid_in, mid_out))
             self._point_constraints(mid_out, stance, add, where="interval")
             mid_costs = mid_out[9]
         if self.constant_rates:
@@ -667,6 +672,7 @@ class CrutchOCP:
         tau = phys["tau"][:, :N] + 0.5 * ca.repmat(h, 25, 1) * phys["taud"][:, :N]
         grf = 0.5 * (phys["grf"][:, :N] + phys["grf"][:, 1:])
         self.mid_out = nodes(Qm, QDm, QDDm, tau, grf)
+        self.node_calls.append(((Qm, QDm, QDDm, tau, grf), self.mid_out))
         self._point_constraints(self.mid_out, stance, add, dynamics=False, where="interval")
 
     def _point_constraints(self, out, stance: Mapping[str, np.ndarray], add, dynamics: bool = True,

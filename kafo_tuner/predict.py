@@ -161,7 +161,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             # the start is the same trajectory (exact resampling): a small barrier keeps IPOPT near it.
             # Trapezoidal starts are interpolated, and there IPOPT's standard start did better.
             ipopt_options = {**REFINE_START, **(ipopt_options or {})}
-    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0)
+    out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0, log=log)
     refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation, symmetric) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:

@@ -7,10 +7,12 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 import numpy as np
 
+from .derivatives import assembled_derivatives, compiled_library
 from .ocp import CrutchOCP
 from .progress import ProgressFn, StopSolve
 
@@ -136,6 +138,37 @@ def single_threaded_blas() -> bool:
     return True
 
 
+DERIVATIVES_ENV = "KAFO_DERIVATIVES"
+DERIVATIVE_MODES = ("auto", "compiled", "expanded")
+# "auto" compiles the node derivatives from this many collocation points on (dense_support_fine, half cycle: 72).
+# There the compiled Jacobian and Hessian take 0.08 s per iteration against 0.22 s, and the solver builds in 2 s
+# instead of 49 s, once the model's library is compiled (94 s at -O1, then cached on disk).
+COMPILED_MIN_POINTS = 64
+
+
+def derivative_mode(ocp: CrutchOCP) -> str:
+    """``"compiled"`` or ``"expanded"`` for this problem: ``$KAFO_DERIVATIVES`` if set, else by its size."""
+    mode = os.environ.get(DERIVATIVES_ENV, "auto").strip().lower() or "auto"
+    if mode not in DERIVATIVE_MODES:
+        raise ValueError(f"{DERIVATIVES_ENV}={mode!r}: choose one of {', '.join(DERIVATIVE_MODES)}")
+    if mode == "auto":
+        points = sum(outs[0].shape[1] for _, outs in ocp.node_calls)
+        mode = "compiled" if points >= COMPILED_MIN_POINTS else "expanded"
+    return mode
+
+
+def _compiled_derivatives(ocp: CrutchOCP, log: Callable[[str], None]) -> dict[str, ca.Function] | None:
+    """The assembled compiled derivatives, or None (no C compiler, or a problem they do not cover)."""
+    lib = compiled_library(ocp.nodes, log=log)
+    if lib is None:
+        log("solve: no C compiler on PATH: CasADi's own derivatives (slower on this mesh)")
+        return None
+    derivatives = assembled_derivatives(ocp, lib)
+    if derivatives is None:
+        log("solve: the compiled node derivatives do not cover this problem: CasADi's own derivatives")
+    return derivatives
+
+
 _SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter"]] = {}
 _DERIVATIVES: dict[str, dict[str, ca.Function]] = {}
 _MAX_CACHED = 8
@@ -143,17 +176,20 @@ _MAX_CACHED = 8
 _DERIVATIVE_FUNCTIONS = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f": "nlp_grad_f"}
 
 
-def _solver(ocp: CrutchOCP, opts: dict) -> tuple[ca.Function, "_IterationReporter"]:
+def _solver(ocp: CrutchOCP, opts: dict,
+            log: Callable[[str], None] = lambda s: None) -> tuple[ca.Function, "_IterationReporter"]:
     """IPOPT solver for this problem structure and these options, built once per process.
 
     Knee settings, bounds, tracking targets and cost weights are parameters or bounds, so every
     prediction on the same model, mesh and cost terms reuses the same solver. Generating the exact
     Hessian, constraint Jacobian and gradient is most of the build (default mesh: ~30 s), so a second
     solver of the same structure (other IPOPT options, e.g. a warm start) reuses the first one's
-    derivative functions and builds in about a second. Its iteration reporter forwards to whichever
+    derivative functions and builds in about a second. Large problems take compiled node derivatives
+    instead (``derivative_mode``, derivatives.py). Its iteration reporter forwards to whichever
     progress function the current solve was given.
     """
-    structure = ocp.structure_key()
+    mode = derivative_mode(ocp)
+    structure = ocp.structure_key() + mode
     key = structure + repr(sorted((k, repr(v)) for k, v in opts.items()))
     if not _SOLVERS:
         single_threaded_blas()
@@ -161,19 +197,24 @@ def _solver(ocp: CrutchOCP, opts: dict) -> tuple[ca.Function, "_IterationReporte
         if len(_SOLVERS) >= _MAX_CACHED:
             _SOLVERS.pop(next(iter(_SOLVERS)))
         reporter = _IterationReporter(ocp.x.shape[0], ocp.g.shape[0])
-        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1, **_DERIVATIVES.get(structure, {}))
+        derivatives = _DERIVATIVES.get(structure)
+        if derivatives is None and mode == "compiled":
+            derivatives = _compiled_derivatives(ocp, log)
+        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1, **(derivatives or {}))
         solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": ocp.x, "p": ocp.p, "f": ocp.f, "g": ocp.g}, full)
         if structure not in _DERIVATIVES:
             if len(_DERIVATIVES) >= _MAX_CACHED:
                 _DERIVATIVES.pop(next(iter(_DERIVATIVES)))
-            _DERIVATIVES[structure] = {opt: solver.get_function(name) for opt, name in _DERIVATIVE_FUNCTIONS.items()}
+            # CasADi's own (expanded) unless compiled ones were given: the next solver of this structure reuses them
+            _DERIVATIVES[structure] = derivatives or {opt: solver.get_function(name)
+                                                      for opt, name in _DERIVATIVE_FUNCTIONS.items()}
         _SOLVERS[key] = (solver, reporter)
     return _SOLVERS[key]
 
 
 def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None,
               options: dict | None = None, lam_g0: np.ndarray | None = None,
-              lam_x0: np.ndarray | None = None) -> SolveOutcome:
+              lam_x0: np.ndarray | None = None, log: Callable[[str], None] = lambda s: None) -> SolveOutcome:
     """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering); never raises on non-convergence.
 
     The only exception is ``StopSolve`` raised by ``progress``: IPOPT stops at that iteration and
@@ -188,7 +229,7 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None
         opts.update(WARM_START_OPTIONS)
     opts.update(options or {})
     opts["expand"] = True
-    solver, reporter = _solver(ocp, opts)
+    solver, reporter = _solver(ocp, opts, log)
     reporter.start(progress)
     t0 = time.perf_counter()
     args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)

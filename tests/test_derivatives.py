@@ -1,0 +1,124 @@
+"""Compiled per-node derivatives (derivatives.py) against CasADi's own expanded derivatives.
+
+The assembled gradient, constraint Jacobian and Lagrangian Hessian must equal, to round-off, what
+CasADi derives from the whole expanded NLP, at a point away from any solution with arbitrary
+multipliers; the library is compiled once into a temporary cache and then loaded from it.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kafo_tuner import KneeTrajectory
+from kafo_tuner import derivatives as D
+from kafo_tuner import solve
+from kafo_tuner.ocp import CrutchOCP, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.patterns import load_pattern
+
+pytestmark = pytest.mark.skipif(D.compiler() is None, reason="needs a C compiler (gcc)")
+FLAGS = ("-O0",)  # the quickest to compile; the generated code is the same at -O1
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    path = tmp_path_factory.mktemp("kafo_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("KAFO_CACHE_DIR", str(path))
+        mp.setenv(D.FLAGS_ENV, " ".join(FLAGS))  # the solves below load the library compiled here
+        yield path
+
+
+def _problem(model, collocation: str) -> CrutchOCP:
+    knee = KneeTrajectory(k_a=30)
+    mesh = build_mesh(load_pattern("four_point_alternating"), 4.0, knee, "coarse")
+    return CrutchOCP(model, ProblemSpec(mesh, knee, default_bounds(model, 34.0), 0.1, 0.4, symmetric=True,
+                                        collocation=collocation))
+
+
+@pytest.fixture(scope="module")
+def library(sci_model, cache):
+    from kafo_tuner.ocp import NodeFunctions
+
+    return D.compiled_library(NodeFunctions(sci_model))
+
+
+def test_library_is_compiled_once_and_then_loaded(library, sci_model, cache):
+    from kafo_tuner.ocp import NodeFunctions
+
+    assert library.compiled_now and library.path.parent == cache / "compiled"
+    again = D.compiled_library(NodeFunctions(sci_model))
+    assert again.path == library.path and not again.compiled_now
+
+
+def test_library_evaluates_the_node_function(library, sci_model):
+    """The compiled node outputs equal the interpreted node function's at a random input."""
+    from kafo_tuner.ocp import NodeFunctions
+
+    f = NodeFunctions(sci_model).eval
+    rng = np.random.default_rng(3)
+    args = [0.2 * rng.normal(size=f.size_in(i)) for i in range(f.n_in())]
+    expected = np.concatenate([np.array(v).ravel(order="F") for v in f(*args)])
+    z = np.concatenate([a.ravel(order="F") for a in args])
+    np.testing.assert_allclose(np.array(library.y(z)).ravel(), expected, rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("collocation", ["trapezoidal", "hermite_simpson"])
+def test_assembled_derivatives_equal_casadis(sci_model, library, collocation):
+    ocp = _problem(sci_model, collocation)
+    mine = D.assembled_derivatives(ocp, library)
+    assert mine is not None
+    s = ca.nlpsol("s", "ipopt", {"x": ocp.x, "p": ocp.p, "f": ocp.f, "g": ocp.g},
+                  {"expand": True, "ipopt.print_level": 0, "print_time": False})
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-0.5, 0.5, ocp.x.shape[0])
+    p = ocp.p_value()
+    lam_g = rng.normal(size=ocp.g.shape[0])
+    for option, name, args in (("grad_f", "nlp_grad_f", [x, p]), ("jac_g", "nlp_jac_g", [x, p]),
+                               ("hess_lag", "nlp_hess_l", [x, p, 0.7, lam_g])):
+        ours, theirs = mine[option](*args), s.get_function(name)(*args)
+        ours = ours if isinstance(ours, (list, tuple)) else [ours]
+        theirs = theirs if isinstance(theirs, (list, tuple)) else [theirs]
+        for a, b in zip(ours, theirs):
+            # IPOPT's interface reads the nonzeros in order: the same structure, not only the same values
+            assert a.sparsity() == b.sparsity(), option
+            a, b = np.array(a.nonzeros()), np.array(b.nonzeros())
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b))), option
+            assert np.count_nonzero(b) > 0
+
+
+def test_same_ipopt_iterations_as_casadis_derivatives(library, monkeypatch):
+    """Both routes give IPOPT the same numbers to round-off, so its first iterations are the same."""
+    import importlib
+
+    from kafo_tuner import Subject
+
+    predict_module = importlib.import_module("kafo_tuner.predict")
+    subject = Subject(mass_kg=72, height_m=1.72, sex="male")
+    runs = {}
+    for mode in ("expanded", "compiled"):
+        monkeypatch.setenv(solve.DERIVATIVES_ENV, mode)
+        objectives = []
+        p = predict_module.predict(subject, mesh="coarse", symmetric=True, ipopt_options={"ipopt.max_iter": 25},
+                                   progress=lambda it, info: objectives.append(info["objective"]))
+        runs[mode] = (p.iterations, objectives)
+    assert runs["compiled"][0] == runs["expanded"][0] == 25
+    np.testing.assert_allclose(runs["compiled"][1], runs["expanded"][1], rtol=1e-9)
+
+
+def test_constant_rate_midpoints_are_left_to_casadi(sci_model, library):
+    """Their node inputs are polynomials in the durations, not affine in x: no assembled derivatives."""
+    assert D.assembled_derivatives(_problem(sci_model, "constant_rates"), library) is None
+
+
+def test_derivative_mode_by_size_and_by_environment(sci_model, monkeypatch):
+    ocp = _problem(sci_model, "trapezoidal")
+    monkeypatch.delenv(solve.DERIVATIVES_ENV, raising=False)
+    points = sum(outs[0].shape[1] for _, outs in ocp.node_calls)
+    assert points < solve.COMPILED_MIN_POINTS and solve.derivative_mode(ocp) == "expanded"
+    monkeypatch.setenv(solve.DERIVATIVES_ENV, "Compiled")
+    assert solve.derivative_mode(ocp) == "compiled"
+    monkeypatch.setenv(solve.DERIVATIVES_ENV, "fast")
+    with pytest.raises(ValueError, match="KAFO_DERIVATIVES"):
+        solve.derivative_mode(ocp)
