@@ -82,7 +82,8 @@ def compile_flags() -> tuple[str, ...]:
 
 def compiled_library(nodes: NodeFunctions, flags: tuple[str, ...] | None = None,
                      log: Callable[[str], None] = lambda s: None) -> NodeLibrary | None:
-    """Load, or generate and compile once, the node derivative library of this model; None without a C compiler.
+    """Load, or generate and compile once, the node derivative library of this model; None without a C
+    compiler or when compiling fails (``log`` says why).
 
     The cache key is the serialised node function, CasADi's version, the flags and ``GENERATOR_VERSION``,
     so another subject or device gets its own library and a changed model never loads a stale one.
@@ -106,8 +107,13 @@ def compiled_library(nodes: NodeFunctions, flags: tuple[str, ...] | None = None,
                 gen.add(fn)
             gen.generate(tmp + "/")
             out = Path(tmp) / lib.name
-            subprocess.run([cc, *flags, "-fPIC", "-shared", str(Path(tmp) / "kafo_node.c"), "-o", str(out), "-lm"],
-                           check=True, capture_output=True)
+            try:
+                subprocess.run([cc, *flags, "-fPIC", "-shared", str(Path(tmp) / "kafo_node.c"), "-o", str(out), "-lm"],
+                               check=True, capture_output=True, text=True)
+            except (OSError, subprocess.CalledProcessError) as err:  # the solve goes on with CasADi's derivatives
+                detail = getattr(err, "stderr", "") or str(err)
+                log(f"solve: compiling the node derivatives failed ({detail.strip()[:200]})")
+                return None
             os.replace(out, lib)  # atomic: a concurrent process sees the whole library or none
         log(f"solve: node derivatives compiled in {time.perf_counter() - t0:.0f} s")
         compiled_now = True

@@ -161,7 +161,7 @@ def _compiled_derivatives(ocp: CrutchOCP, log: Callable[[str], None]) -> dict[st
     """The assembled compiled derivatives, or None (no C compiler, or a problem they do not cover)."""
     lib = compiled_library(ocp.nodes, log=log)
     if lib is None:
-        log("solve: no C compiler on PATH: CasADi's own derivatives (slower on this mesh)")
+        log("solve: no compiled node derivatives (no C compiler on PATH, or it failed): CasADi's own, slower here")
         return None
     derivatives = assembled_derivatives(ocp, lib)
     if derivatives is None:

@@ -122,3 +122,15 @@ def test_derivative_mode_by_size_and_by_environment(sci_model, monkeypatch):
     monkeypatch.setenv(solve.DERIVATIVES_ENV, "fast")
     with pytest.raises(ValueError, match="KAFO_DERIVATIVES"):
         solve.derivative_mode(ocp)
+
+
+def test_a_failing_compiler_leaves_no_library_and_says_why(sci_model, tmp_path, monkeypatch):
+    """``false`` stands in for a compiler that fails: no library is cached, and the solve would go on."""
+    from kafo_tuner.ocp import NodeFunctions
+
+    monkeypatch.setenv("KAFO_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "false")
+    messages = []
+    assert D.compiled_library(NodeFunctions(sci_model), FLAGS, log=messages.append) is None
+    assert any("failed" in m for m in messages)
+    assert not list((tmp_path / "compiled").glob("*.so"))

@@ -1,7 +1,7 @@
 """Slow tier: the full-mesh predictions for the default SCI subject, on the mesh that passes the 2 % criterion.
 
 The locked knee and k_a = 30 deg on ``dense_support_fine`` (20 intervals per swing, 16 per multiple
-support), the half cycle mirrored, IPOPT tolerance 1e-8, as ``benchmarks/predict.py`` runs them: the same
+support), the half cycle mirrored, IPOPT tolerance 1e-8, as ``benchmarks/predict.py --chain`` runs them: the same
 physical checks as every prediction (prediction_checks), what the configuration promises (equal sides,
 the tolerance reached, the locked knee staged through ``dense_support`` at the default tolerance), and
 the mesh criterion: every clinical measure within 2 % of the halved mesh's (40/32) solution.
@@ -32,7 +32,15 @@ def locked(sci_subject):
 
 @pytest.fixture(scope="module")
 def flexed(sci_subject, locked):
-    return predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh=MESH, warm_start=locked,
+    """k_a = 30 deg as a sweep reaches it: from k_a = 20 deg, itself from the locked knee.
+
+    Straight from the locked knee IPOPT's path depends on round-off: with the compiled derivatives
+    (derivatives.py) it ends in a neighbouring optimum (objective 0.048101, 2.63 cm) where CasADi's own
+    reached 0.048109 at 2.53 cm; through k_a = 20 deg both reach 0.048109 (README, speed under Sweeps)."""
+    ka20 = predict(sci_subject, knee=KneeTrajectory(k_a=20), mesh=MESH, warm_start=locked,
+                   symmetric=True, ipopt_options=TIGHT)
+    assert ka20.converged
+    return predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh=MESH, warm_start=ka20,
                    symmetric=True, ipopt_options=TIGHT)
 
 
