@@ -52,12 +52,16 @@ def compiler() -> str | None:
     return None
 
 
+def _stacked(eval_fn: ca.Function) -> tuple[ca.SX, ca.SX]:
+    """The node function's inputs stacked in one SX vector z, and its outputs y(z) stacked likewise."""
+    ins = eval_fn.sx_in()
+    return ca.vertcat(*[ca.vec(i) for i in ins]), ca.vertcat(*[ca.vec(o) for o in eval_fn.call(ins)])
+
+
 def node_functions_sx(eval_fn: ca.Function) -> list[ca.Function]:
     """The node function with its inputs stacked in one vector z, its Jacobian, and the lower triangle
     of the Hessian of mu' * outputs (mu: one multiplier per output)."""
-    ins = eval_fn.sx_in()
-    z = ca.vertcat(*[ca.vec(i) for i in ins])
-    y = ca.vertcat(*[ca.vec(o) for o in eval_fn.call(ins)])
+    z, y = _stacked(eval_fn)
     mu = ca.SX.sym("mu", y.shape[0])
     return [ca.Function("kafo_node_y", [z], [y]),
             ca.Function("kafo_node_jac", [z], [ca.jacobian(y, z)]),
@@ -133,9 +137,7 @@ def _node_hessian_sparsity(eval_fn: ca.Function, used: np.ndarray) -> ca.Sparsit
     A node's unused outputs (the contact model in swing, swing heights in stance) have zero multipliers,
     but the compiled Hessian covers every output; restricting each node's block to the outputs it uses
     gives IPOPT the same Hessian structure CasADi's own derivatives have."""
-    ins = eval_fn.sx_in()
-    z = ca.vertcat(*[ca.vec(i) for i in ins])
-    y = ca.vertcat(*[ca.vec(o) for o in eval_fn.call(ins)])
+    z, y = _stacked(eval_fn)
     grad = ca.gradient(ca.dot(ca.DM(used.astype(float)), y), z)
     return ca.Sparsity.lower(z.shape[0]) * ca.jacobian_sparsity(grad, z)
 

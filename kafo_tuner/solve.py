@@ -141,8 +141,8 @@ def single_threaded_blas() -> bool:
 DERIVATIVES_ENV = "KAFO_DERIVATIVES"
 DERIVATIVE_MODES = ("auto", "compiled", "expanded")
 # "auto" compiles the node derivatives from this many collocation points on (dense_support_fine, half cycle: 72).
-# There the compiled Jacobian and Hessian take 0.08 s per iteration against 0.22 s, and the solver builds in 2 s
-# instead of 49 s, once the model's library is compiled (94 s at -O1, then cached on disk).
+# There the gradient, Jacobian and Hessian take 0.07 s per iteration against 0.18 s, and the solver builds in 3 s
+# instead of 50 s, once the model's library is compiled (94 s at -O1, then cached on disk; benchmarks/derivatives.py).
 COMPILED_MIN_POINTS = 64
 
 
