@@ -144,11 +144,16 @@ DERIVATIVE_MODES = ("auto", "compiled", "expanded")
 # There the gradient, Jacobian and Hessian take 0.07 s per iteration against 0.18 s, and the solver builds in 3 s
 # instead of 50 s, once the model's library is compiled (94 s at -O1, then cached on disk; benchmarks/derivatives.py).
 COMPILED_MIN_POINTS = 64
+# The default stays CasADi's own: the derivatives agree to round-off, but that changes IPOPT's path, and on the
+# converged mesh's sweep the compiled path left k_a = 40 deg unconverged after 1,500 iterations where CasADi's
+# converged in 83 (README, speed under Sweeps). The staged routes were tuned on CasADi's paths.
+DEFAULT_DERIVATIVES = "expanded"
 
 
 def derivative_mode(ocp: CrutchOCP) -> str:
-    """``"compiled"`` or ``"expanded"`` for this problem: ``$KAFO_DERIVATIVES`` if set, else by its size."""
-    mode = os.environ.get(DERIVATIVES_ENV, "auto").strip().lower() or "auto"
+    """``"compiled"`` or ``"expanded"`` for this problem: ``$KAFO_DERIVATIVES`` if set (``auto``: by its size),
+    else ``DEFAULT_DERIVATIVES``."""
+    mode = os.environ.get(DERIVATIVES_ENV, "").strip().lower() or DEFAULT_DERIVATIVES
     if mode not in DERIVATIVE_MODES:
         raise ValueError(f"{DERIVATIVES_ENV}={mode!r}: choose one of {', '.join(DERIVATIVE_MODES)}")
     if mode == "auto":

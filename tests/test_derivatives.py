@@ -115,6 +115,8 @@ def test_constant_rate_midpoints_are_left_to_casadi(sci_model, library):
 def test_derivative_mode_by_size_and_by_environment(sci_model, monkeypatch):
     ocp = _problem(sci_model, "trapezoidal")
     monkeypatch.delenv(solve.DERIVATIVES_ENV, raising=False)
+    assert solve.derivative_mode(ocp) == solve.DEFAULT_DERIVATIVES == "expanded"
+    monkeypatch.setenv(solve.DERIVATIVES_ENV, "auto")
     points = sum(outs[0].shape[1] for _, outs in ocp.node_calls)
     assert points < solve.COMPILED_MIN_POINTS and solve.derivative_mode(ocp) == "expanded"
     monkeypatch.setenv(solve.DERIVATIVES_ENV, "Compiled")
