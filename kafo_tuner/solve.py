@@ -189,8 +189,8 @@ def _solver(ocp: CrutchOCP, opts: dict,
     prediction on the same model, mesh and cost terms reuses the same solver. Generating the exact
     Hessian, constraint Jacobian and gradient is most of the build (default mesh: ~30 s), so a second
     solver of the same structure (other IPOPT options, e.g. a warm start) reuses the first one's
-    derivative functions and builds in about a second. Large problems take compiled node derivatives
-    instead (``derivative_mode``, derivatives.py). Its iteration reporter forwards to whichever
+    derivative functions and builds in about a second. With ``KAFO_DERIVATIVES`` set to compiled (or
+    auto, on large problems) they are compiled node derivatives instead (``derivative_mode``, derivatives.py). Its iteration reporter forwards to whichever
     progress function the current solve was given.
     """
     mode = derivative_mode(ocp)
