@@ -98,6 +98,9 @@ class SweepRequest(BaseModel):
                                               "the next setting; the locked knee also on the mesh that halves this "
                                               "one, then back), keep the lowest objective and report the spread of "
                                               "the measures over the starts (about three times the work).")
+    max_iterations: int | None = Field(None, ge=1, le=100000, description=(
+        "Stop each solve after this many IPOPT iterations (default 1,500). A knee setting stopped unconverged is "
+        "solved once more from the locked knee (or its next neighbour), and both starts are reported."))
     thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
 
     @field_validator("symmetric")

@@ -45,6 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="solve every prediction again from other starts (the locked knee, the next setting; the "
                         "locked knee also on the mesh that halves --mesh and back) and keep the lowest objective; "
                         "reports the spread of the measures over the starts (about 3x slower)")
+    p.add_argument("--max-iter", type=int, default=None, metavar="N",
+                   help="stop each solve after N IPOPT iterations (default 1500); a setting stopped unconverged "
+                        "is solved once more from the locked knee or its next neighbour")
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
@@ -72,6 +75,7 @@ class ProgressBar:
             s = event.setting
             note = f"{s.label}: {s.status}" + (f", {len(s.warnings)} warning(s)" if s.warnings else "")
             note += " (cached)" if s.from_cache else ""
+            note += f" ({s.error})" if s.error and s.status == "not_converged" else ""
         elif event.kind == "started":
             note = f"solving {event.label}"
         else:
@@ -108,6 +112,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     load_pattern(args.pattern)  # ValueError listing the known patterns
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
+    if args.max_iter is not None and args.max_iter < 1:
+        raise ValueError(f"--max-iter {args.max_iter}: must be at least 1")
     thresholds = Thresholds(clearance_min_m=args.min_clearance / 100.0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,7 +129,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
                        runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric,
-                       tolerance=tolerance, restarts=args.restarts)
+                       tolerance=tolerance, restarts=args.restarts, max_iterations=args.max_iter)
     finally:
         if hasattr(runner, "close"):
             runner.close()

@@ -23,7 +23,7 @@ from .patterns import CONTACTS, load_pattern
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
 from .refine import halved_bound_multipliers, halved_constraint_multipliers
-from .solve import DEFAULT_TOLERANCE, ProgressFn, solve_ocp, tolerance_options
+from .solve import DEFAULT_TOLERANCE, INFEASIBLE_STATUSES, ProgressFn, solve_ocp, tolerance_options
 from .subject import Device, Subject
 from .template import gait_targets
 
@@ -39,9 +39,6 @@ REFINE_START = {"ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_fr
 # objective changed by at most 2 %; where it left (locked knee, fine -> very_fine), +67 %, clearance +68 %.
 OBJECTIVE_RISE_LIMIT = 0.10  # then solved once more with the coarser solution's multipliers (refine.py)
 
-# IPOPT stops that report local infeasibility; a stop for iterations, time or a too-small step says nothing
-# about whether the setting can be walked
-INFEASIBLE_STATUSES = frozenset({"Infeasible_Problem_Detected", "Restoration_Failed"})
 
 _NODE_CACHE: dict[str, NodeFunctions] = {}
 

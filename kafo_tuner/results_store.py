@@ -76,14 +76,15 @@ def _plain(value: Any) -> Any:
 
 def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
                 version: Mapping[str, str] | None = None, symmetric: bool = False,
-                tolerance: float | None = None, restarts: bool = False, start: str | None = None) -> str:
+                tolerance: float | None = None, restarts: bool = False, start: str | None = None,
+                max_iterations: int | None = None) -> str:
     """SHA-256 (hex) of everything that determines a prediction; ``knee=None`` is the locked knee.
 
     ``symmetric`` enters the key only when set, so the keys of earlier (full-cycle) predictions stand; its
     value names the formulation (the half cycle solved alone), so results of the earlier one (whole cycle
     with mirrored boundary values, session 8) are not served for it. ``tolerance`` (IPOPT's) likewise enters
     only when given, and ``restarts`` (the best of several starts, ``sweep``) only when set; ``start`` names
-    one restart's solve (the setting it started from)."""
+    one restart's solve (the setting it started from); ``max_iterations`` (IPOPT's cap) only when given."""
     payload = {"schema": KEY_SCHEMA, "subject": _plain(subject), "device": _plain(device),
                "knee": _plain(knee), "pattern": pattern, "mesh": mesh,
                "version": dict(version if version is not None else engine_version())}
@@ -95,6 +96,8 @@ def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
         payload["restarts"] = True
     if start is not None:
         payload["start"] = start
+    if max_iterations is not None:
+        payload["max_iterations"] = int(max_iterations)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 

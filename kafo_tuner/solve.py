@@ -44,6 +44,10 @@ def tolerance_options(tol: float) -> dict:
             "ipopt.acceptable_constr_viol_tol": 10 * tol}
 
 
+# IPOPT stops that report local infeasibility; a stop for iterations, time or a too-small step says nothing
+# about whether the setting can be walked
+INFEASIBLE_STATUSES = frozenset({"Infeasible_Problem_Detected", "Restoration_Failed"})
+
 # Starting from a neighbouring solution and its multipliers: keep the point (tiny bound push) and
 # start the barrier parameter small, so IPOPT does not walk back to the central path first.
 WARM_START_OPTIONS = {

@@ -33,7 +33,7 @@ from .knee import KneeTrajectory, PerLegKnee, knee_setting_from_dict
 from .progress import StopSolve
 from .measures import ClinicalMeasures
 from .results_store import ResultStore, engine_version, request_key
-from .solve import DEFAULT_TOLERANCE, tolerance_options
+from .solve import DEFAULT_TOLERANCE, INFEASIBLE_STATUSES, tolerance_options
 from .subject import Device, Subject
 
 PARAMETERS: tuple[str, ...] = ("k_a", "k_s", "k_w", "t_c")
@@ -306,7 +306,8 @@ class SettingResult(BaseModel):
     warm_start_from: str | None = None
     solved_on: str | None = Field(None, description="Where it was solved: 'process:host:pid' or 'dask:address'.")
     starts: list[StartRecord] = Field(default_factory=list, description=(
-        "With restarts: every start this setting was solved from, the kept one marked."))
+        "With restarts, or when a first solve stopped unconverged and the setting was solved again from a "
+        "second start: every start this setting was solved from, the kept one marked."))
     spread: dict[str, float] | None = Field(None, description=(
         "With restarts: largest minus smallest value of each measure over the usable starts, by "
         "ClinicalMeasures.flat names, in their units (m, steps/min, deg)."))
@@ -403,11 +404,12 @@ def solve_request(payload: Mapping[str, Any],
         device = Device.model_validate(payload["device"])
         knee = knee_setting_from_dict(payload.get("knee"))
         warm = Prediction.from_dict(payload["warm_start"]) if payload.get("warm_start") else None
-        tol = payload.get("tolerance")
+        tol, cap = payload.get("tolerance"), payload.get("max_iterations")
+        options = ({} if tol is None else tolerance_options(float(tol))) | \
+            ({} if cap is None else {"ipopt.max_iter": int(cap)})
         pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
                        mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)),
-                       ipopt_options=None if tol is None else tolerance_options(float(tol)),
-                       via_mesh=payload.get("via_mesh"))
+                       ipopt_options=options or None, via_mesh=payload.get("via_mesh"))
         return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
     except Exception as exc:  # reported per setting, the sweep goes on
         if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):
@@ -751,6 +753,28 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
     return starts
 
 
+def needs_second_start(prediction: Mapping[str, Any] | None) -> bool:
+    """Whether a solve ended without an answer that another start could give: it stopped unconverged for a
+    reason other than IPOPT's local-infeasibility evidence (iterations, a too-small step, ...).
+
+    On the converged mesh, k_a = 40 deg from k_a = 30 deg took 83 iterations with CasADi's derivatives and
+    stopped unconverged after 1,500 with the compiled ones, which agree with them to round-off: such a stop
+    says more about the path than about the setting.
+    """
+    return prediction is not None and not prediction.get("converged") \
+        and prediction.get("status") not in INFEASIBLE_STATUSES
+
+
+def second_start(label: str, params: Mapping[str, float], first_start: str,
+                 solved: list[_Solved]) -> Start | None:
+    """Where a knee setting whose first solve stopped unconverged starts once more: the locked knee, or the
+    nearest other converged setting (``restart_starts``' first start); None when no converged start is left."""
+    if label == BASELINE_LABEL:
+        return None
+    starts = [s for s in restart_starts(label, params, first_start, solved) if s.prediction is not None]
+    return starts[0] if starts else None
+
+
 def planned_predictions(n_settings: int, restarts: bool = False, mesh: str = "default") -> int:
     """Predictions a sweep of ``n_settings`` knee settings solves when every one converges: the locked-knee baseline
     and each setting, and with ``restarts`` each one's further starts (``restart_starts``), so that progress is
@@ -801,7 +825,8 @@ def spread_text(result: SettingResult) -> str:
     """One line on a setting's starts: how many were usable, which was kept, how far their measures lie apart."""
     usable = [r for r in result.starts if r.usable]
     kept = next((r.start for r in result.starts if r.kept), None)
-    line = f"best of {len(usable)} usable start(s) of {len(result.starts)}, kept the one from {kept}"
+    line = f"best of {len(usable)} usable start(s) of {len(result.starts)}, " + (
+        f"kept the one from {kept}" if kept is not None else "none usable")
     if result.spread:
         parts = []
         for name, text, scale, unit in _SPREAD_SHOWN:
@@ -899,6 +924,26 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
     return False
 
 
+def _after_second_start(first: tuple[StartRecord, dict[str, Any]], outcome: dict[str, Any],
+                        second_label: str | None) -> tuple[dict[str, Any], str | None]:
+    """The outcome a setting reports after a second start, and the start it came from.
+
+    The second solve is the result, carrying both starts in ``extra["starts"]`` (the second marked kept when it is
+    usable); if it raised, the first solve's unconverged prediction is the result instead, so nothing is lost.
+    """
+    first_record, first_outcome = first
+    if outcome.get("aborted"):
+        return outcome, second_label
+    second = _start_record(second_label or "reference", outcome.get("prediction"), outcome.get("error"))
+    second.kept = bool(second.usable)
+    records = [first_record.model_copy(), second]
+    if "prediction" not in outcome:
+        outcome, second_label = first_outcome, first_record.start
+    pred = outcome["prediction"]
+    extra = {**(pred.get("extra") or {}), "starts": [r.model_dump(mode="json") for r in records]}
+    return {**outcome, "prediction": {**pred, "extra": extra}}, second_label
+
+
 def _resummarise(outcome: tuple | None, th: Thresholds, baseline: Any | None) -> tuple[SettingResult | None, Any]:
     """The setting's result from its kept prediction (changes against ``baseline``); and the prediction."""
     if outcome is None:
@@ -920,7 +965,8 @@ def sweep(subject: Subject, device: Device | None = None,
           runner: Runner | None = None, store: ResultStore | str | os.PathLike[str] | None = None,
           thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
           abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False,
-          symmetric: bool = False, tolerance: float | None = None, restarts: bool = False) -> SweepResult:
+          symmetric: bool = False, tolerance: float | None = None, restarts: bool = False,
+          max_iterations: int | None = None) -> SweepResult:
     """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
 
     ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``),
@@ -934,7 +980,10 @@ def sweep(subject: Subject, device: Device | None = None,
     every prediction to that IPOPT tolerance instead of 1e-4 (``solve.tolerance_options``). ``restarts`` solves
     every prediction again from other starts (``restart_starts``) once all are solved, keeps the lowest objective
     and reports every start and the spread of the measures: the problem has optima whose objectives differ by
-    tenths of a per cent and whose measures differ by several per cent.
+    tenths of a per cent and whose measures differ by several per cent. Without ``restarts``, a knee setting
+    whose solve stops unconverged for a reason other than infeasibility is solved once more from a second
+    start (``second_start``), and reports both. ``max_iterations`` caps every solve's IPOPT iterations
+    (default 1,500).
     """
     started = time.perf_counter()
     device = device or Device()
@@ -948,6 +997,9 @@ def sweep(subject: Subject, device: Device | None = None,
         tolerance_options(tolerance)  # ValueError for a tolerance IPOPT cannot take
         if tolerance == DEFAULT_TOLERANCE:
             tolerance = None  # the default: same results, same cache keys
+    if max_iterations is not None and (isinstance(max_iterations, bool) or not isinstance(max_iterations, int)
+                                       or max_iterations < 1):
+        raise ValueError(f"max_iterations must be a positive whole number, got {max_iterations!r}")
     thresholds = thresholds or Thresholds()
     store = store if isinstance(store, ResultStore) else ResultStore(store)
     runner = runner or InlineRunner()
@@ -959,14 +1011,17 @@ def sweep(subject: Subject, device: Device | None = None,
     baseline_pred: Any = None
     baseline_result: SettingResult | None = None
     base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),
-                    "pattern": pattern, "mesh": mesh, "symmetric": symmetric, "tolerance": tolerance}
+                    "pattern": pattern, "mesh": mesh, "symmetric": symmetric, "tolerance": tolerance,
+                    "max_iterations": max_iterations}
     marker = str(abort_marker) if abort_marker is not None else None
     # per label, what a final summary needs: (plan, key, prediction dict, from cache, warm-start label, worker)
     outcomes: dict[str, tuple[PlannedSetting | None, str, dict[str, Any], bool, str | None, str | None]] = {}
+    # per label: a first solve that stopped unconverged (its record and outcome) while a second start solves
+    first_tries: dict[str, tuple[StartRecord, dict[str, Any]]] = {}
 
     def key_of(knee: Any, best_of_starts: bool = False, start: str | None = None) -> str:
         return request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric, tolerance=tolerance,
-                           restarts=best_of_starts or start is not None, start=start)
+                           restarts=best_of_starts or start is not None, start=start, max_iterations=max_iterations)
 
     def emit(event: SweepEvent) -> None:
         if progress is not None:
@@ -985,6 +1040,8 @@ def sweep(subject: Subject, device: Device | None = None,
         nonlocal done, baseline_pred, baseline_result
         from . import Prediction  # type: ignore[attr-defined]
 
+        if plan is not None and plan.label in first_tries:
+            outcome, warm_label = _after_second_start(first_tries.pop(plan.label), outcome, warm_label)
         if "prediction" in outcome:
             if not from_cache:  # with the start it came from, which restarts need to know
                 store.put(key, outcome["prediction"], {**base_request, "knee": None if plan is None else
@@ -994,6 +1051,7 @@ def sweep(subject: Subject, device: Device | None = None,
             pred = Prediction.from_dict(outcome["prediction"])
             result = _summarise(plan, pred, key, thresholds, baseline_pred, from_cache, warm_label,
                                 outcome.get("worker"))
+            result.starts = [StartRecord.model_validate(r) for r in (pred.extra or {}).get("starts", [])]
             state.solved.append(_Solved(result.label, _LOCKED_PARAMS if plan is None else plan.parameters,
                                         outcome["prediction"], bool(pred.converged)))
             if plan is None:
@@ -1025,15 +1083,42 @@ def sweep(subject: Subject, device: Device | None = None,
             finish(plan, key, {"prediction": entry["prediction"]}, True, None if plan is None else started_from)
             return
         near = None if plan is None else state.nearest(plan.parameters)
+        submit(plan, key, None if near is None else near.label, None if near is None else near.prediction)
+
+    def submit(plan: PlannedSetting | None, key: str, start_label: str | None,
+               start: dict[str, Any] | None) -> None:
+        knee = None if plan is None else plan.knee
+        label = BASELINE_LABEL if plan is None else plan.label
         payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
-                   "warm_start": None if near is None else near.prediction, "abort_marker": marker}
+                   "warm_start": start, "abort_marker": marker}
         emit(SweepEvent("started", done, total, label))
 
         def on_iteration(it: int, info: dict) -> None:
             emit(SweepEvent("iteration", done, total, label, iteration=it))
 
         fut = runner.submit(payload, on_iteration)
-        state.running[fut] = (plan, key, None if near is None else near.label)
+        state.running[fut] = (plan, key, start_label)
+
+    def solve_again(plan: PlannedSetting, key: str, first_label: str | None, outcome: dict[str, Any]) -> bool:
+        """Start ``plan`` once more when its first solve stopped unconverged (``second_start``); False if not."""
+        nonlocal done, total
+        start = second_start(plan.label, plan.parameters, first_label or "reference", state.solved)
+        if start is None:
+            return False
+        first = _start_record(first_label or "reference", outcome["prediction"])
+        first_tries[plan.label] = (first, outcome)
+        knee = plan.knee.model_dump(mode="json")
+        store.put(key_of(knee, start=first.start), outcome["prediction"],  # nothing solved is lost
+                  {**base_request, "knee": knee, "restart_from": first.start})
+        done, total = done + 1, total + 1
+        name = f"{plan.label} from {first.start}"
+        emit(SweepEvent("finished", done, total, name, setting=SettingResult(
+            index=plan.index, label=name, parameters=plan.parameters, status=first.status,
+            converged=first.converged, solver_status=outcome["prediction"].get("status"),
+            iterations=first.iterations, measures=first.measures,
+            error=f"stopped unconverged: solving again from {start.label}")))
+        submit(plan, key, start.label, start.prediction)
+        return True
 
     def collect(timeout: float | None) -> None:
         for fut in runner.wait_any(list(state.running), timeout=timeout):
@@ -1042,6 +1127,9 @@ def sweep(subject: Subject, device: Device | None = None,
                 outcome = fut.result()
             except Exception as exc:  # worker process died, cluster lost the task, ...
                 outcome = {"error": f"{type(exc).__name__}: {exc}"}
+            if plan is not None and not restarts and plan.label not in first_tries \
+                    and needs_second_start(outcome.get("prediction")) and solve_again(plan, key, warm_label, outcome):
+                continue
             finish(plan, key, outcome, False, warm_label)
 
     cancelled = False

@@ -92,6 +92,8 @@ BAD = [
     ({"subject": SCI, "grid": {"k_a": [30]}, "tolerance": 0}, ["tolerance"], "greater than 0"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "tolerance": 0.5}, ["tolerance"], "less than or equal to 0.01"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "restarts": "twice"}, ["restarts"], "valid boolean"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "max_iterations": 0}, ["max_iterations"], "greater than or equal to 1"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "max_iterations": 2.5}, ["max_iterations"], "valid integer"),
     ({"subject": SCI, "grid": {"k_a": [30], "left": {"k_a": [20]}}, "symmetric": True}, ["symmetric"],
      "one knee trajectory for both legs"),
     ({"grid": {"k_a": [30]}}, ["subject"], "Field required"),

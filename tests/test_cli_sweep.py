@@ -35,6 +35,7 @@ pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (test
     ([*SUBJECT, "--ka", "30", "--workers", "0"], "--workers 0"),
     ([*SUBJECT, "--ka", "30", "--left-ka", "20", "--symmetric"], "one knee trajectory for both legs"),
     ([*SUBJECT, "--ka", "30", "--tol", "0"], "--tol 0: must be above 0"),
+    ([*SUBJECT, "--ka", "30", "--max-iter", "0"], "--max-iter 0: must be at least 1"),
     ([*SUBJECT, "--ka", *[str(v) for v in range(7)], "--tc", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"],
      "at most 48"),
 ])

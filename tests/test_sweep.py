@@ -15,9 +15,10 @@ from pydantic import ValidationError
 from kafo_tuner import Device, Subject
 from kafo_tuner.measures import Bilateral, ClinicalMeasures
 from kafo_tuner.results_store import ResultStore, engine_version, request_key
-from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, SettingResult, StartRecord, SweepGrid, SweepWarning,
-                              Thresholds, _LOCKED_PARAMS, _Solved, _State, csv_rows, expand_grid, keep_best,
-                              measure_spread, planned_predictions, recommend, require_valid, restart_starts, spread_text, sweep)
+from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
+                              SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
+                              csv_rows, expand_grid, keep_best, measure_spread, needs_second_start, planned_predictions,
+                              recommend, require_valid, restart_starts, second_start, spread_text, sweep)
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -125,10 +126,12 @@ def test_request_key_depends_on_everything_that_determines_a_prediction():
                 request_key(s, d, k, "four_point_alternating", "default"),
                 request_key(s, d, k, "four_point_alternating", "coarse", {**engine_version(), "formulation": "x"}),
                 request_key(s, d, k, "four_point_alternating", "coarse", symmetric=True),
-                request_key(s, d, k, "four_point_alternating", "coarse", tolerance=1e-8)]
+                request_key(s, d, k, "four_point_alternating", "coarse", tolerance=1e-8),
+                request_key(s, d, k, "four_point_alternating", "coarse", max_iterations=100)]
     assert len({base, *variants}) == len(variants) + 1
     # a full-cycle request at the default tolerance keeps the key it had before those options existed
-    assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False, tolerance=None)
+    assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False, tolerance=None,
+                               max_iterations=None)
     assert {"package", "formulation", "code", "data"} <= set(engine_version())
 
 
@@ -150,6 +153,12 @@ def test_tolerance_options_reach_ipopt(sci_subject, kafo_cache):
     tight = predict(sci_subject, mesh="coarse", warm_start=loose, ipopt_options=tolerance_options(1e-8))
     assert loose.converged and tight.converged
     assert tight.extra["max_constraint_violation"] <= 1e-7 < loose.extra["max_constraint_violation"]
+
+
+@pytest.mark.parametrize("cap", [0, -3, 2.5, True])
+def test_sweep_refuses_an_iteration_cap_that_is_not_a_positive_whole_number(cap):
+    with pytest.raises(ValueError, match="max_iterations must be a positive whole number"):
+        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]}, max_iterations=cap)
 
 
 def test_symmetric_sweep_refuses_a_trajectory_per_leg():
@@ -378,3 +387,104 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
     assert again.settings[0].from_cache and again.baseline.from_cache
     assert again.settings[0].starts == s.starts and again.settings[0].measures == s.measures
     assert csv_rows(best)[1]["starts"].startswith("best of")
+
+
+# ----------------------------------------------------------------------------- a second start after an unconverged stop
+
+def _pred(status: str, converged: bool, objective: float | None = 0.05, usable: bool | None = None,
+          reason: str | None = None) -> dict:
+    return {"status": status, "converged": converged, "usable": converged if usable is None else usable,
+            "infeasible_reason": reason, "iterations": 7, "solve_time_s": 1.0, "measures": None,
+            "extra": {"objective": objective}}
+
+
+def test_only_a_stop_that_is_not_infeasibility_evidence_gets_a_second_start():
+    assert needs_second_start(_pred("Maximum_Iterations_Exceeded", False))
+    assert needs_second_start(_pred("Search_Direction_Becomes_Too_Small", False))
+    # at the iteration limit with a hip torque on its bound: weak evidence, the path may be to blame
+    assert needs_second_start(_pred("Maximum_Iterations_Exceeded", False, reason="hip torque at its bound"))
+    assert not needs_second_start(_pred("Infeasible_Problem_Detected", False, reason="motor"))
+    assert not needs_second_start(_pred("Restoration_Failed", False))
+    assert not needs_second_start(_pred("Solve_Succeeded", True))
+    assert not needs_second_start(None)  # the solve raised: reported as failed, not solved again
+
+
+def test_the_second_start_is_the_locked_knee_else_the_nearest_other_converged_setting():
+    solved = [_solved("locked", None), _solved("k_a=20 deg", 20), _solved("k_a=30 deg", 30),
+              _solved("k_a=50 deg", 50, converged=False)]
+    params = {**KNEE_DEFAULTS, "k_a": 40.0}
+    assert second_start("k_a=40 deg", params, "k_a=30 deg", solved).label == "locked"
+    # first solved from the locked knee: its nearest converged neighbour, never an unconverged one
+    assert second_start("k_a=40 deg", params, "locked", solved).label == "k_a=30 deg"
+    assert second_start("k_a=40 deg", params, "locked", solved[:1]) is None  # no converged start left
+    assert second_start("locked", _LOCKED_PARAMS, "reference", solved) is None  # the baseline is not retried
+
+
+def test_after_a_second_start_the_result_carries_both_and_keeps_the_usable_one():
+    stopped = {"prediction": _pred("Maximum_Iterations_Exceeded", False, 0.9)}
+    record = StartRecord(start="k_a=30 deg", status="not_converged", converged=False, usable=False, iterations=1500)
+    outcome, start = _after_second_start((record, stopped), {"prediction": _pred("Solve_Succeeded", True)}, "locked")
+    starts = [StartRecord.model_validate(r) for r in outcome["prediction"]["extra"]["starts"]]
+    assert start == "locked" and outcome["prediction"]["status"] == "Solve_Succeeded"
+    assert [(r.start, r.kept, r.usable) for r in starts] == [("k_a=30 deg", False, False), ("locked", True, True)]
+    assert outcome["prediction"]["extra"]["objective"] == 0.05  # the second solve's own extra is kept
+    # the second solve raised: the first's unconverged prediction is the result, nothing is lost
+    outcome, start = _after_second_start((record, stopped), {"error": "RuntimeError: boom"}, "locked")
+    assert start == "k_a=30 deg" and outcome["prediction"]["extra"]["objective"] == 0.9
+    assert [r["status"] for r in outcome["prediction"]["extra"]["starts"]] == ["not_converged", "failed"]
+    assert _after_second_start((record, stopped), {"aborted": True}, "locked") == ({"aborted": True}, "locked")
+    assert not record.kept  # the caller's record is not changed
+
+
+class _FirstSolveStopped(InlineRunner):
+    """Solves inline, but IPOPT stops the first solve of one knee setting after a few iterations: a real
+    unconverged stop (Maximum_Iterations_Exceeded), at a point the test chooses."""
+
+    def __init__(self, knee: dict, iterations: int = 3) -> None:
+        self.knee, self.iterations, self.payloads = knee, iterations, []
+
+    def submit(self, payload, on_iteration=None):
+        if payload["knee"] == self.knee and not any(p["knee"] == self.knee for p in self.payloads):
+            payload = {**payload, "max_iterations": self.iterations}
+        self.payloads.append(payload)
+        return super().submit(payload, on_iteration)
+
+
+@pytest.mark.slow  # real solves: slow tier
+@needs_engine
+def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(small_sweep, sci, tmp_path, kafo_cache):
+    first, _ = small_sweep  # the coarse locked knee and k_a 30 from it; the locked knee copied to this test's store
+    shared, store = ResultStore(kafo_cache), ResultStore(tmp_path)
+    entry = shared.get(first.baseline.prediction_id)
+    store.put(first.baseline.prediction_id, entry["prediction"], entry["request"])
+    knee30 = expand_grid({"k_a": [30]})[0].knee
+    runner = _FirstSolveStopped(knee30.model_dump(mode="json"))
+    events = []
+    result = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store, runner=runner,
+                   progress=lambda e: events.append(e) if e.kind != "iteration" else None)
+    s20, s30 = result.settings
+    assert result.baseline.from_cache and s20.status == "solved" and s20.warm_start_from == "locked"
+    # k_a 30 started from its neighbour k_a 20 and IPOPT stopped it at 3 iterations; then from the locked knee
+    assert [p["warm_start"]["knee"]["k_a"] if p["warm_start"]["knee"] else "locked" for p in runner.payloads] == \
+        ["locked", 20.0, "locked"]
+    stopped, again_from = s30.starts
+    assert (stopped.start, stopped.converged, stopped.iterations, stopped.kept) == ("k_a=20 deg", False, 3, False)
+    assert (again_from.start, again_from.status, again_from.kept) == ("locked", "solved", True)
+    assert s30.status == "solved" and s30.converged and s30.warm_start_from == "locked"
+    # the second solve is the solve from the locked knee: the single-start sweep's k_a 30 (same start, same solver)
+    assert again_from.objective == pytest.approx(
+        shared.load_prediction(first.settings[0].prediction_id).extra["objective"], rel=1e-9)
+    assert s30.measures == again_from.measures and again_from.usable
+    # progress: the extra solve raises the total when it starts, and every solve is counted once
+    finished = [e for e in events if e.kind == "finished"]
+    assert [e.done for e in finished] == [1, 2, 3, 4] and [e.total for e in finished] == [3, 3, 4, 4]
+    assert finished[2].label == "k_a=30 deg from k_a=20 deg"
+    assert "solving again from locked" in finished[2].setting.error
+    # nothing solved is lost: the stopped solve is stored under its start, the kept one under the setting's key
+    kept_stop = store.get_prediction_dict(request_key(sci, Device(), knee30, DEFAULT_PATTERN, "coarse",
+                                                      engine_version(), restarts=True, start="k_a=20 deg"))
+    assert kept_stop["status"] == "Maximum_Iterations_Exceeded" and kept_stop["iterations"] == 3
+    again = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store)
+    assert again.settings[1].from_cache and again.settings[1].starts == s30.starts
+    assert again.settings[1].measures == s30.measures
+    assert "kept the one from locked" in csv_rows(result)[2]["starts"]

@@ -202,7 +202,8 @@ function renderStarts(res) {
   for (const s of [res.baseline, ...res.settings]) {
     if (!s.starts || !s.starts.length) continue;
     const kept = (s.starts.find((r) => r.kept) || {}).start;
-    let text = `best of ${s.starts.filter((r) => r.usable).length} usable start(s) of ${s.starts.length}, kept the one from ${kept}`;
+    let text = `best of ${s.starts.filter((r) => r.usable).length} usable start(s) of ${s.starts.length}, `
+      + (kept === undefined ? "none usable" : `kept the one from ${kept}`);
     if (s.spread) {
       text += `; the starts' foot clearances lie up to ${fmt(most(s.spread, "foot_clearance_m"), 2, 100)} cm apart, `
         + `their hip flexion ROM up to ${fmt(most(s.spread, "hip_flexion_rom_deg"), 1)}°`;
