@@ -75,7 +75,7 @@ class ProgressBar:
             s = event.setting
             note = f"{s.label}: {s.status}" + (f", {len(s.warnings)} warning(s)" if s.warnings else "")
             note += " (cached)" if s.from_cache else ""
-            note += f" ({s.error})" if s.error and s.status == "not_converged" else ""
+            note += f" ({s.error})" if s.error and s.status in ("not_converged", "infeasible") else ""
         elif event.kind == "started":
             note = f"solving {event.label}"
         else:
