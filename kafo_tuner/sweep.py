@@ -1083,6 +1083,11 @@ def sweep(subject: Subject, device: Device | None = None,
             finish(plan, key, {"prediction": entry["prediction"]}, True, None if plan is None else started_from)
             return
         near = None if plan is None else state.nearest(plan.parameters)
+        if plan is not None and near is not None and not restarts:
+            # a sweep stopped during a second start: the first start's stop is stored, do not walk that path again
+            stopped = store.get_prediction_dict(key_of(plan.knee, start=near.label))
+            if needs_second_start(stopped) and solve_again(plan, key, near.label, {"prediction": stopped}, True):
+                return
         submit(plan, key, None if near is None else near.label, None if near is None else near.prediction)
 
     def submit(plan: PlannedSetting | None, key: str, start_label: str | None,
@@ -1099,8 +1104,10 @@ def sweep(subject: Subject, device: Device | None = None,
         fut = runner.submit(payload, on_iteration)
         state.running[fut] = (plan, key, start_label)
 
-    def solve_again(plan: PlannedSetting, key: str, first_label: str | None, outcome: dict[str, Any]) -> bool:
-        """Start ``plan`` once more when its first solve stopped unconverged (``second_start``); False if not."""
+    def solve_again(plan: PlannedSetting, key: str, first_label: str | None, outcome: dict[str, Any],
+                    stored: bool = False) -> bool:
+        """Start ``plan`` once more when its first solve stopped unconverged (``second_start``); False if not.
+        ``stored``: that first solve was read back from the store, not just solved."""
         nonlocal done, total
         start = second_start(plan.label, plan.parameters, first_label or "reference", state.solved)
         if start is None:
@@ -1108,8 +1115,9 @@ def sweep(subject: Subject, device: Device | None = None,
         first = _start_record(first_label or "reference", outcome["prediction"])
         first_tries[plan.label] = (first, outcome)
         knee = plan.knee.model_dump(mode="json")
-        store.put(key_of(knee, start=first.start), outcome["prediction"],  # nothing solved is lost
-                  {**base_request, "knee": knee, "restart_from": first.start})
+        if not stored:  # nothing solved is lost
+            store.put(key_of(knee, start=first.start), outcome["prediction"],
+                      {**base_request, "knee": knee, "restart_from": first.start})
         done, total = done + 1, total + 1
         name = f"{plan.label} from {first.start}"
         emit(SweepEvent("finished", done, total, name, setting=SettingResult(

@@ -488,3 +488,11 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
     assert again.settings[1].from_cache and again.settings[1].starts == s30.starts
     assert again.settings[1].measures == s30.measures
     assert "kept the one from locked" in csv_rows(result)[2]["starts"]
+    # a sweep stopped during the second start: run again, it goes straight to the second start
+    store.path(s30.prediction_id).unlink()
+    recorder = _FirstSolveStopped({"k_a": -1.0})  # stops nothing, records what is solved
+    resumed = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store, runner=recorder)
+    assert [p["warm_start"]["knee"] for p in recorder.payloads] == [None]  # only k_a 30 from the locked knee
+    timeless = lambda starts: [r.model_dump(exclude={"solve_time_s"}) for r in starts]  # noqa: E731
+    assert timeless(resumed.settings[1].starts) == timeless(s30.starts)  # the same solves, solve times apart
+    assert resumed.settings[1].measures == s30.measures
