@@ -372,8 +372,10 @@ def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits:
     """Why a solve that stopped short says the setting cannot be walked, or None when nothing says so.
 
     Evidence is an IPOPT stop for local infeasibility, or a torque the last iterate's motion demands
-    (recomputed by Pinocchio) above its bound. A stop for iterations or time with every torque within its
-    bound is only a failure to converge: where IPOPT ends depends on where it starts (README, Known
+    (recomputed by Pinocchio) above its bound by more than the independent check's torque tolerance
+    (``CHECK_LIMITS["torque_mismatch_nm"]``): a solution that passes the check may itself demand that much
+    over the bound, so a smaller excess says nothing. A stop for iterations or time with every torque within
+    that is only a failure to converge: where IPOPT ends depends on where it starts (README, Known
     limitations (1)), so such a stop says nothing about the setting.
     """
     over = _torques_over_bounds(check.get("torque_demand_nm", {}), device, limits)
@@ -384,15 +386,17 @@ def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits:
 
 
 def _torques_over_bounds(demand: Mapping[str, float], device: Device, limits: Mapping[str, float]) -> list[str]:
-    """Each knee or hip torque the motion demands above the motor limit or the hip capacity bound (N m)."""
+    """Each knee or hip torque the motion demands above the motor limit or the hip capacity bound (N m) by more
+    than the independent check's torque tolerance."""
+    margin = CHECK_LIMITS["torque_mismatch_nm"]
     over = []
     for k in KNEES:
         need = demand.get(k, 0.0)
-        if need > device.knee_motor_peak_torque_nm:
+        if need > device.knee_motor_peak_torque_nm + margin:
             over.append(f"{k} needs {need:.1f} N m, above the motor limit {device.knee_motor_peak_torque_nm:g} N m")
     for h, lim in limits.items():
         need = demand.get(h, 0.0)
-        if need > lim:
+        if need > lim + margin:
             over.append(f"{h} needs {need:.1f} N m, above the hip capacity bound {lim:.1f} N m")
     return over
 
