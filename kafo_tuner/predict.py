@@ -30,18 +30,6 @@ from .template import gait_targets
 CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mismatch_n": 2.5, "knee_error_rad": 1e-6,
                 "swing_contact_force_n": 5.0}
 
-# IPOPT's barrier parameter capped for a trapezoidal solution interpolated onto another mesh and solved to a
-# tolerance tighter than the default, where mu has to fall to about 1e-9. The start is
-# near an optimum but off the constraints at the new nodes (pelvis moment 12.6 N m over its bound): uncapped,
-# the adaptive strategy drove mu to 1e-11 in 60 short steps, then reset it to 1e-6.2 and climbed the objective
-# by 7 % before coming back. Measured (SCI subject, locked knee, symmetric, 1e-8, dense_support ->
-# dense_support_fine): 167 iterations against 265, to the same optimum (objective 0.0107004, 1.663 cm, 10.48 deg).
-# Not for warm starts on the same mesh: there it took 156 iterations against 80 (locked knee, 1e-4 to 1e-8), and
-# k_a = 20 deg from the locked knee was at objective 0.031 (optimum 0.0293) after 180 iterations, still climbing.
-# Nor at the default tolerance: default -> fine (full cycle, 1e-4) it took 96 iterations against 73, to an optimum
-# 7 % away in hip ROM.
-REFINE_MU_CAP = {"ipopt.mu_max": 1e-4}
-
 # IPOPT start for a constant-rate solution refined onto another mesh. Measured (SCI subject, default to
 # fine mesh): locked knee 101-302 iterations where the standard start wandered past 250 to 5x the objective
 REFINE_START = {"ipopt.mu_init": 1e-3, "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6}
@@ -170,8 +158,6 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             # the start is the same trajectory (exact resampling): a small barrier keeps IPOPT near it.
             # Trapezoidal starts are interpolated, and there IPOPT's standard start did better.
             ipopt_options = {**REFINE_START, **(ipopt_options or {})}
-        elif float((ipopt_options or {}).get("ipopt.tol", DEFAULT_TOLERANCE)) < DEFAULT_TOLERANCE:
-            ipopt_options = {**REFINE_MU_CAP, **(ipopt_options or {})}
     out = solve_ocp(ocp, x0, progress=progress, options=ipopt_options, lam_g0=lam_g0, lam_x0=lam_x0, log=log)
     refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation, symmetric) else None
     retry = None
