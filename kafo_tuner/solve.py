@@ -142,6 +142,39 @@ def single_threaded_blas() -> bool:
     return True
 
 
+LINEAR_SOLVER_ENV = "KAFO_LINEAR_SOLVER"
+HSL_LIBRARY_ENV = "KAFO_HSLLIB"
+# IPOPT's linear solvers in CasADi's wheel: MUMPS and SPRAL are built in (SPRAL without OpenMP: about ten times
+# slower per iteration than MUMPS on the dense_support locked knee here); the HSL solvers are loaded at run time
+# from a library the site holds a licence for (libhsl.so of coin-hsl), which IPOPT looks for as ``hsllib``.
+LINEAR_SOLVERS = ("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97")
+HSL_SOLVERS = frozenset({"ma27", "ma57", "ma77", "ma86", "ma97"})
+
+
+def linear_solver_options() -> dict:
+    """IPOPT options for the linear solver ``$KAFO_LINEAR_SOLVER`` names (unset: MUMPS, no options added).
+
+    An HSL solver needs its library: ``$KAFO_HSLLIB`` (a path, default ``libhsl.so`` on the loader's path) is
+    loaded here first, so a missing or unloadable library is a clear ValueError before any solve, not an IPOPT
+    failure in the middle of one."""
+    name = os.environ.get(LINEAR_SOLVER_ENV, "").strip().lower() or "mumps"
+    if name not in LINEAR_SOLVERS:
+        raise ValueError(f"{LINEAR_SOLVER_ENV}={name!r}: choose one of {', '.join(LINEAR_SOLVERS)}")
+    if name == "mumps":
+        return {}
+    opts: dict = {"ipopt.linear_solver": name}
+    if name in HSL_SOLVERS:
+        lib = os.environ.get(HSL_LIBRARY_ENV, "").strip() or "libhsl.so"
+        try:
+            ctypes.CDLL(lib)
+        except OSError as err:
+            raise ValueError(f"{LINEAR_SOLVER_ENV}={name} needs the HSL library, which could not be loaded from "
+                             f"{lib!r} ({err}); set {HSL_LIBRARY_ENV} to the path of your licensed libhsl.so, "
+                             f"or unset {LINEAR_SOLVER_ENV} for MUMPS") from None
+        opts["ipopt.hsllib"] = lib
+    return opts
+
+
 DERIVATIVES_ENV = "KAFO_DERIVATIVES"
 DERIVATIVE_MODES = ("auto", "compiled", "expanded")
 # "auto" compiles the node derivatives from this many collocation points on (dense_support_fine, half cycle: 72).
@@ -224,15 +257,17 @@ def _solver(ocp: CrutchOCP, opts: dict,
 def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None,
               options: dict | None = None, lam_g0: np.ndarray | None = None,
               lam_x0: np.ndarray | None = None, log: Callable[[str], None] = lambda s: None) -> SolveOutcome:
-    """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering); never raises on non-convergence.
+    """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering unless ``$KAFO_LINEAR_SOLVER`` says otherwise);
+    never raises on non-convergence.
 
-    The only exception is ``StopSolve`` raised by ``progress``: IPOPT stops at that iteration and
-    the exception propagates.
+    The only exceptions are ``StopSolve`` raised by ``progress`` (IPOPT stops at that iteration and
+    the exception propagates) and a ValueError for a bad ``$KAFO_LINEAR_SOLVER`` (``linear_solver_options``).
 
     Given the multipliers of a neighbouring solution (``lam_g0``, ``lam_x0``), IPOPT starts from
     them with a small barrier parameter (``WARM_START_OPTIONS``) instead of re-centring.
     """
     opts = dict(IPOPT_DEFAULTS)
+    opts.update(linear_solver_options())
     warm = lam_g0 is not None and lam_x0 is not None
     if warm:
         opts.update(WARM_START_OPTIONS)

@@ -53,6 +53,16 @@ def test_predict_refuses_a_tolerance_before_solving(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_missing_hsl_library_exits_2_before_solving(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "ma97")
+    monkeypatch.setenv("KAFO_HSLLIB", str(tmp_path / "libhsl.so"))
+    for command in (["predict", *SUBJECT], ["sweep", *SUBJECT, "--ka", "30"]):
+        rc = main([*command, "--out", str(tmp_path / "out")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "KAFO_LINEAR_SOLVER=ma97 needs the HSL library" in err and "Traceback" not in err
+        assert not (tmp_path / "out").exists()
+
+
 def test_console_script_reports_bad_input(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kafo_tuner.cli", "sweep", "--mass", "72", "--height", "1.72",
                            "--sex", "robot", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)

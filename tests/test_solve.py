@@ -101,3 +101,36 @@ def test_a_second_solver_of_the_same_problem_reuses_the_generated_derivatives():
     assert cold.converged and warm.converged
     np.testing.assert_allclose(warm.x, cold.x, atol=1e-6)
     assert np.hypot(*warm.x) == pytest.approx(0.9, abs=1e-4)
+
+
+def test_kafo_linear_solver_selects_ipopts_linear_solver(monkeypatch, capfd):
+    """``KAFO_LINEAR_SOLVER=spral`` (built into CasADi's IPOPT) solves with SPRAL, to the optimum MUMPS reaches."""
+    from kafo_tuner.solve import LINEAR_SOLVER_ENV
+
+    problem = Rosenbrock(0.95)
+    monkeypatch.delenv(LINEAR_SOLVER_ENV, raising=False)
+    mumps = solve_ocp(problem, np.array([-1.2, 1.0]), options={"ipopt.print_level": 5})
+    assert "linear solver MUMPS" in capfd.readouterr().out
+    monkeypatch.setenv(LINEAR_SOLVER_ENV, "SPRAL")
+    spral = solve_ocp(problem, np.array([-1.2, 1.0]), options={"ipopt.print_level": 5})
+    banner = capfd.readouterr().out
+    assert "linear solver spral" in banner.lower() and "MUMPS" not in banner
+    assert mumps.converged and spral.converged
+    np.testing.assert_allclose(spral.x, mumps.x, atol=1e-6)
+    assert np.hypot(*spral.x) == pytest.approx(0.95, abs=1e-4)
+
+
+@pytest.mark.parametrize("solver, library, words", [
+    ("pardiso", None, "choose one of mumps, spral, ma27"),
+    ("ma57", "/nonexistent/libhsl.so", "KAFO_HSLLIB"),
+])
+def test_an_unusable_linear_solver_is_a_clear_error_before_any_solve(monkeypatch, solver, library, words):
+    from kafo_tuner.solve import HSL_LIBRARY_ENV, LINEAR_SOLVER_ENV
+
+    monkeypatch.setenv(LINEAR_SOLVER_ENV, solver)
+    if library is not None:
+        monkeypatch.setenv(HSL_LIBRARY_ENV, library)
+    seen = []
+    with pytest.raises(ValueError, match=words):
+        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=lambda it, info: seen.append(it))
+    assert seen == []  # IPOPT never started
