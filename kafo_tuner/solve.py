@@ -144,8 +144,8 @@ def single_threaded_blas() -> bool:
 
 LINEAR_SOLVER_ENV = "KAFO_LINEAR_SOLVER"
 HSL_LIBRARY_ENV = "KAFO_HSLLIB"
-# IPOPT's linear solvers in CasADi's wheel: MUMPS and SPRAL are built in (SPRAL without OpenMP: about ten times
-# slower per iteration than MUMPS on the dense_support locked knee here); the HSL solvers are loaded at run time
+# IPOPT's linear solvers in CasADi's wheel: MUMPS and SPRAL are built in (SPRAL without OpenMP: the dense_support
+# locked knee's first 40 iterations, the same path, took 102 s against MUMPS' 8.4 s here); the HSL solvers are loaded at run time
 # from a library the site holds a licence for (libhsl.so of coin-hsl), which IPOPT looks for as ``hsllib``.
 LINEAR_SOLVERS = ("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97")
 HSL_SOLVERS = frozenset({"ma27", "ma57", "ma77", "ma86", "ma97"})
