@@ -2,20 +2,49 @@
 
 Prints iterations, wall time and time per iteration (default SCI subject, default mesh).
 Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support|dense_support_fine] [--symmetric]
-     [--tol 1e-8] [--chain]
+     [--tol 1e-8] [--chain] [--factorizations]
 (``--symmetric``: the half-cycle problem, the other half its mirror image; ``--tol``: IPOPT's tolerance
 and constraint-violation tolerance, acceptable levels ten times looser; default the library's 1e-4;
 ``--chain``: also k_a = 20 deg from the locked knee and k_a = 30 deg from that, the route a sweep takes,
-each setting warm-started from its neighbour.)
+each setting warm-started from its neighbour; ``--factorizations``: also count MUMPS' numerical factorisations
+per prediction, from MUMPS' own report (``mumps_print_level`` 2, read off the process' standard output), since
+an iteration whose Hessian needs regularising factorises the KKT system two or more times.)
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 import time
+from contextlib import contextmanager
+from typing import Iterator
+
+# MUMPS reports through Fortran unit 6; unbuffered, every line is in the capture file before it is read
+os.environ.setdefault("GFORTRAN_UNBUFFERED_PRECONNECTED", "y")
 
 from kafo_tuner import KneeTrajectory, Subject, predict
 from kafo_tuner.solve import tolerance_options
+
+
+@contextmanager
+def factorizations_counted(counts: list[int]) -> Iterator[None]:
+    """Send the process' standard output (where MUMPS reports) to a file; append the factorisations it reports."""
+    with tempfile.TemporaryFile(mode="w+") as sink:
+        saved = os.dup(1)
+        os.dup2(sink.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+            sink.seek(0)
+            counts.append(sum("Elapsed time for factorization " in line for line in sink))
+
+
+@contextmanager
+def nothing_counted(counts: list[int]) -> Iterator[None]:
+    yield
 
 
 def main() -> None:
@@ -25,32 +54,43 @@ def main() -> None:
     ap.add_argument("--tol", type=float, default=None, help="IPOPT tol and constr_viol_tol (default 1e-4)")
     ap.add_argument("--chain", action="store_true",
                     help="also k_a = 20 from the locked knee and k_a = 30 from k_a = 20 (a sweep's route)")
+    ap.add_argument("--factorizations", action="store_true",
+                    help="count MUMPS' factorisations per prediction (its report is read off standard output)")
     args = ap.parse_args()
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    opts = None if args.tol is None else tolerance_options(args.tol)
+    opts = {} if args.tol is None else tolerance_options(args.tol)
+    counted, counts = (factorizations_counted, []) if args.factorizations else (nothing_counted, [])
+    if args.factorizations:
+        opts["ipopt.mumps_print_level"] = 2  # a report per MUMPS call; the solves' numbers are unchanged
+    opts = opts or None
     rows = []
     t0 = time.perf_counter()
-    locked = predict(subject, mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts)
+    with counted(counts):
+        locked = predict(subject, mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts)
     rows.append(("locked knee", locked, time.perf_counter() - t0))
     t0 = time.perf_counter()
-    flexed = predict(subject, knee=KneeTrajectory(k_a=30), mesh=args.mesh, warm_start=locked,
-                     symmetric=args.symmetric, ipopt_options=opts)
+    with counted(counts):
+        flexed = predict(subject, knee=KneeTrajectory(k_a=30), mesh=args.mesh, warm_start=locked,
+                         symmetric=args.symmetric, ipopt_options=opts)
     rows.append(("k_a = 30 deg (warm)", flexed, time.perf_counter() - t0))
     if args.chain:  # the sweep's route: each setting from the one before it
         previous = locked
         for k_a in (20, 30):
             t0 = time.perf_counter()
-            previous = predict(subject, knee=KneeTrajectory(k_a=k_a), mesh=args.mesh, warm_start=previous,
-                               symmetric=args.symmetric, ipopt_options=opts)
+            with counted(counts):
+                previous = predict(subject, knee=KneeTrajectory(k_a=k_a), mesh=args.mesh, warm_start=previous,
+                                   symmetric=args.symmetric, ipopt_options=opts)
             source = "locked" if k_a == 20 else "k_a 20"
             rows.append((f"k_a = {k_a} (from {source})", previous, time.perf_counter() - t0))
     print(f"mesh {args.mesh}: {locked.q.shape[0] - 1} intervals" + (", half of them solved (symmetric)"
                                                                     if args.symmetric else "")
           + f", IPOPT tol {args.tol or 1e-4:g}")
-    print(f"{'case':<25}{'usable':>7}{'iter':>6}{'wall s':>9}{'solve s':>9}{'s/iter':>8}  status")
-    for name, p, wall in rows:
+    print(f"{'case':<25}{'usable':>7}{'iter':>6}{'wall s':>9}{'solve s':>9}{'s/iter':>8}"
+          + (f"{'factor.':>9}{'per it':>8}" if counts else "") + "  status")
+    for i, (name, p, wall) in enumerate(rows):
+        factors = f"{counts[i]:>9}{counts[i] / max(p.iterations, 1):>8.2f}" if counts else ""
         print(f"{name:<25}{str(p.usable):>7}{p.iterations:>6}{wall:>9.1f}{p.solve_time_s:>9.1f}"
-              f"{p.solve_time_s / max(p.iterations, 1):>8.3f}  {p.status}")
+              f"{p.solve_time_s / max(p.iterations, 1):>8.3f}{factors}  {p.status}")
     for name, p, _ in rows:  # which optimum: the objective and the measures
         m = p.measures
         if m is not None:
