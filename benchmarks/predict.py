@@ -1,6 +1,7 @@
 """Prediction speed: locked knee from the stored reference, then k_a = 30 deg warm-started.
 
-Prints iterations, wall time and time per iteration (default SCI subject, default mesh).
+Prints iterations, wall time and time per iteration (default SCI subject, default mesh), and with
+``--factorizations`` how many times MUMPS factorised the KKT system.
 Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support|dense_support_fine] [--symmetric]
      [--tol 1e-8] [--chain] [--factorizations]
 (``--symmetric``: the half-cycle problem, the other half its mirror image; ``--tol``: IPOPT's tolerance
@@ -44,6 +45,7 @@ def factorizations_counted(counts: list[int]) -> Iterator[None]:
 
 @contextmanager
 def nothing_counted(counts: list[int]) -> Iterator[None]:
+    """Count nothing (without ``--factorizations``): standard output stays where it is."""
     yield
 
 
@@ -59,7 +61,8 @@ def main() -> None:
     args = ap.parse_args()
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     opts = {} if args.tol is None else tolerance_options(args.tol)
-    counted, counts = (factorizations_counted, []) if args.factorizations else (nothing_counted, [])
+    counted = factorizations_counted if args.factorizations else nothing_counted
+    counts: list[int] = []
     if args.factorizations:
         opts["ipopt.mumps_print_level"] = 2  # a report per MUMPS call; the solves' numbers are unchanged
     opts = opts or None

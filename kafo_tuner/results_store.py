@@ -74,6 +74,10 @@ def _plain(value: Any) -> Any:
     return value
 
 
+# solve.LINEAR_SOLVER_ENV, named here too: this module does not import the solver (or CasADi)
+LINEAR_SOLVER_ENV = "KAFO_LINEAR_SOLVER"
+
+
 def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
                 version: Mapping[str, str] | None = None, symmetric: bool = False,
                 tolerance: float | None = None, restarts: bool = False, start: str | None = None,
@@ -84,7 +88,8 @@ def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
     value names the formulation (the half cycle solved alone), so results of the earlier one (whole cycle
     with mirrored boundary values, session 8) are not served for it. ``tolerance`` (IPOPT's) likewise enters
     only when given, and ``restarts`` (the best of several starts, ``sweep``) only when set; ``start`` names
-    one restart's solve (the setting it started from); ``max_iterations`` (IPOPT's cap) only when given."""
+    one restart's solve (the setting it started from); ``max_iterations`` (IPOPT's cap) only when given; IPOPT's
+    linear solver (``$KAFO_LINEAR_SOLVER``) only when it is not MUMPS."""
     payload = {"schema": KEY_SCHEMA, "subject": _plain(subject), "device": _plain(device),
                "knee": _plain(knee), "pattern": pattern, "mesh": mesh,
                "version": dict(version if version is not None else engine_version())}
@@ -98,6 +103,9 @@ def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
         payload["start"] = start
     if max_iterations is not None:
         payload["max_iterations"] = int(max_iterations)
+    solver = os.environ.get(LINEAR_SOLVER_ENV, "").strip().lower()
+    if solver not in ("", "mumps"):  # another linear solver takes IPOPT along another path, to its own answer
+        payload["linear_solver"] = solver
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 

@@ -111,8 +111,10 @@ def test_next_setting_is_the_one_nearest_to_a_solved_one():
 
 # ----------------------------------------------------------------------------- cache keys
 
-def test_request_key_depends_on_everything_that_determines_a_prediction():
+def test_request_key_depends_on_everything_that_determines_a_prediction(monkeypatch):
     from kafo_tuner import KneeTrajectory
+
+    monkeypatch.delenv("KAFO_LINEAR_SOLVER", raising=False)
 
     s, d, k = Subject(mass_kg=72, height_m=1.72, sex="male"), Device(), KneeTrajectory(k_a=30)
     base = request_key(s, d, k, "four_point_alternating", "coarse")
@@ -133,6 +135,10 @@ def test_request_key_depends_on_everything_that_determines_a_prediction():
     assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False, tolerance=None,
                                max_iterations=None)
     assert {"package", "formulation", "code", "data"} <= set(engine_version())
+    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "MUMPS")  # the default, named: the same key
+    assert request_key(s, d, k, "four_point_alternating", "coarse") == base
+    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "ma57")  # another linear solver: another path, its own key
+    assert request_key(s, d, k, "four_point_alternating", "coarse") not in {base, *variants}
 
 
 def test_sweep_refuses_a_tolerance_ipopt_cannot_take():
