@@ -3,13 +3,15 @@
 Prints iterations, wall time and time per iteration (default SCI subject, default mesh), and with
 ``--factorizations`` how many times MUMPS factorised the KKT system.
 Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support|dense_support_fine] [--symmetric]
-     [--tol 1e-8] [--chain] [--factorizations]
+     [--tol 1e-8] [--chain] [--factorizations] [--ipopt NAME=VALUE ...]
 (``--symmetric``: the half-cycle problem, the other half its mirror image; ``--tol``: IPOPT's tolerance
 and constraint-violation tolerance, acceptable levels ten times looser; default the library's 1e-4;
 ``--chain``: also k_a = 20 deg from the locked knee and k_a = 30 deg from that, the route a sweep takes,
 each setting warm-started from its neighbour; ``--factorizations``: also count MUMPS' numerical factorisations
 per prediction, from MUMPS' own report (``mumps_print_level`` 2, read off the process' standard output), since
-an iteration whose Hessian needs regularising factorises the KKT system two or more times.)
+an iteration whose Hessian needs regularising factorises the KKT system two or more times; ``--ipopt``: an extra
+IPOPT option for every solve, e.g. ``--ipopt obj_scaling_factor=10``, repeatable, so a lever is judged on the
+whole route.)
 """
 
 from __future__ import annotations
@@ -49,6 +51,19 @@ def nothing_counted(counts: list[int]) -> Iterator[None]:
     yield
 
 
+def ipopt_option(text: str) -> tuple[str, int | float | str]:
+    """``NAME=VALUE`` as an IPOPT option for CasADi (``ipopt.NAME``); the value an int, a float or a string."""
+    name, sep, raw = text.partition("=")
+    if not sep or not name.strip() or not raw.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    for kind in (int, float):
+        try:
+            return f"ipopt.{name.strip()}", kind(raw)
+        except ValueError:
+            pass
+    return f"ipopt.{name.strip()}", raw.strip()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--mesh", default="default")
@@ -58,11 +73,14 @@ def main() -> None:
                     help="also k_a = 20 from the locked knee and k_a = 30 from k_a = 20 (a sweep's route)")
     ap.add_argument("--factorizations", action="store_true",
                     help="count MUMPS' factorisations per prediction (its report is read off standard output)")
+    ap.add_argument("--ipopt", type=ipopt_option, action="append", default=[], metavar="NAME=VALUE",
+                    help="an extra IPOPT option for every solve (repeatable)")
     args = ap.parse_args()
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     opts = {} if args.tol is None else tolerance_options(args.tol)
     counted = factorizations_counted if args.factorizations else nothing_counted
     counts: list[int] = []
+    opts.update(dict(args.ipopt))
     if args.factorizations:
         opts["ipopt.mumps_print_level"] = 2  # a report per MUMPS call; the solves' numbers are unchanged
     opts = opts or None
@@ -87,7 +105,8 @@ def main() -> None:
             rows.append((f"k_a = {k_a} (from {source})", previous, time.perf_counter() - t0))
     print(f"mesh {args.mesh}: {locked.q.shape[0] - 1} intervals" + (", half of them solved (symmetric)"
                                                                     if args.symmetric else "")
-          + f", IPOPT tol {args.tol or 1e-4:g}")
+          + f", IPOPT tol {args.tol or 1e-4:g}"
+          + "".join(f", {name} {value}" for name, value in args.ipopt))
     print(f"{'case':<25}{'usable':>7}{'iter':>6}{'wall s':>9}{'solve s':>9}{'s/iter':>8}"
           + (f"{'factor.':>9}{'per it':>8}" if counts else "") + "  status")
     for i, (name, p, wall) in enumerate(rows):
