@@ -51,12 +51,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from .patterns import load_pattern
     from .predict import predict
     from .report import write_report
-    from .solve import linear_solver_options, tolerance_options
+    from .solve import linear_solver_options, skip_unregularised, tolerance_options
 
     subject, device = subject_and_device(args)
     knee = knee_from_args(args)
     load_pattern(args.pattern)  # unknown pattern -> ValueError -> exit 2
     linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library -> ValueError -> exit 2
+    skip_unregularised("compiled")  # a bad $KAFO_SKIP_UNREGULARISED -> ValueError -> exit 2
     tol = tolerance_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

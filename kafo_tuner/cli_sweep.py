@@ -96,7 +96,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .model import build_model
     from .patterns import load_pattern
     from .results_store import ResultStore
-    from .solve import linear_solver_options
+    from .solve import linear_solver_options, skip_unregularised
     from .sweep import SweepGrid, Thresholds, make_runner, require_valid, sweep, write_csv
 
     subject, device = subject_and_device(args)
@@ -112,6 +112,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     tolerance = tolerance_from_args(args)
     load_pattern(args.pattern)  # ValueError listing the known patterns
     linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library: exit 2 before any solve
+    skip_unregularised("compiled")  # and a bad $KAFO_SKIP_UNREGULARISED
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
     if args.max_iter is not None and args.max_iter < 1:

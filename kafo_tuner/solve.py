@@ -199,6 +199,43 @@ def derivative_mode(ocp: CrutchOCP) -> str:
     return mode
 
 
+# IPOPT factorises every new KKT matrix unregularised first and regularises the Hessian only when that matrix
+# has the wrong inertia, which on 20/16 is 62-94 % of iterations: 2.1-2.4 factorisations per iteration. It skips
+# the unregularised attempt once its degeneracy test (first iterations) has found the unregularised matrix
+# singular. One free variable that enters neither cost nor constraints makes it so; its step is always zero, so
+# the optimum is unchanged. Measured (converged mesh, compiled derivatives, README under Sweeps): 1.4 factorisations
+# per iteration, the locked knee in 437 iterations and 166 s instead of 509 and 215 s, to a neighbouring optimum
+# (objective +0.4 %, clearance +0.1 %); k_a = 20 and 30 deg then at the same optima as without. On 10/8 it cost
+# iterations (cold start 598 instead of 209), so it goes only where the compiled derivatives do.
+SKIP_UNREGULARISED_ENV = "KAFO_SKIP_UNREGULARISED"
+_YES, _NO = ("1", "yes", "on", "true"), ("", "0", "no", "off", "false")
+
+
+def skip_unregularised(mode: str) -> bool:
+    """Whether a solve with derivatives ``mode`` gets the free variable: ``$KAFO_SKIP_UNREGULARISED`` on and
+    compiled derivatives."""
+    value = os.environ.get(SKIP_UNREGULARISED_ENV, "").strip().lower()
+    if value not in _YES + _NO:
+        raise ValueError(f"{SKIP_UNREGULARISED_ENV}={value!r}: choose 1 (on, with compiled derivatives) or 0 (off)")
+    return value in _YES and mode == "compiled"
+
+
+def widened_derivatives(derivatives: dict[str, ca.Function], nx: int) -> dict[str, ca.Function]:
+    """IPOPT's ``grad_f``, ``jac_g`` and ``hess_lag`` for x with one more variable at its end that enters nothing."""
+    xa = ca.MX.sym("x", nx + 1)
+    widen = {"grad_f_x": lambda o: ca.densify(ca.vertcat(o, ca.MX(1, 1))),  # IPOPT takes the gradient dense
+             "jac_g_x": lambda o: ca.horzcat(o, ca.MX(o.shape[0], 1)),
+             "triu_hess_gamma_x_x": lambda o: ca.diagcat(o, ca.MX(1, 1))}
+    out = {}
+    for option, fn in derivatives.items():
+        rest = [ca.MX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(1, fn.n_in())]
+        values = fn.call([xa[:nx]] + rest)
+        names = [fn.name_out(i) for i in range(fn.n_out())]
+        outs = [widen.get(n, lambda o: o)(v) for n, v in zip(names, values)]
+        out[option] = ca.Function(fn.name(), [xa] + rest, outs, [fn.name_in(i) for i in range(fn.n_in())], names)
+    return out
+
+
 def _compiled_derivatives(ocp: CrutchOCP, log: Callable[[str], None]) -> dict[str, ca.Function] | None:
     """The assembled compiled derivatives, or None (no C compiler, or a problem they do not cover)."""
     lib = compiled_library(ocp.nodes, log=log)
@@ -211,7 +248,7 @@ def _compiled_derivatives(ocp: CrutchOCP, log: Callable[[str], None]) -> dict[st
     return derivatives
 
 
-_SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter"]] = {}
+_SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter", bool]] = {}
 _DERIVATIVES: dict[str, dict[str, ca.Function]] = {}
 _MAX_CACHED = 8
 # CasADi's names for the derivative functions an IPOPT solver generates, by the nlpsol option taking them
@@ -219,8 +256,9 @@ _DERIVATIVE_FUNCTIONS = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f
 
 
 def _solver(ocp: CrutchOCP, opts: dict,
-            log: Callable[[str], None] = lambda s: None) -> tuple[ca.Function, "_IterationReporter"]:
-    """IPOPT solver for this problem structure and these options, built once per process.
+            log: Callable[[str], None] = lambda s: None) -> tuple[ca.Function, "_IterationReporter", bool]:
+    """IPOPT solver for this problem structure and these options, built once per process; True when its x has
+    the free variable at its end (``skip_unregularised``).
 
     Knee settings, bounds, tracking targets and cost weights are parameters or bounds, so every
     prediction on the same model, mesh and cost terms reuses the same solver. Generating the exact
@@ -231,26 +269,31 @@ def _solver(ocp: CrutchOCP, opts: dict,
     progress function the current solve was given.
     """
     mode = derivative_mode(ocp)
+    free = skip_unregularised(mode)
     structure = ocp.structure_key() + mode
-    key = structure + repr(sorted((k, repr(v)) for k, v in opts.items()))
+    key = structure + repr(sorted((k, repr(v)) for k, v in opts.items())) + ("+free" if free else "")
     if not _SOLVERS:
         single_threaded_blas()
     if key not in _SOLVERS:
         if len(_SOLVERS) >= _MAX_CACHED:
             _SOLVERS.pop(next(iter(_SOLVERS)))
-        reporter = _IterationReporter(ocp.x.shape[0], ocp.g.shape[0])
         derivatives = _DERIVATIVES.get(structure)
         if derivatives is None and mode == "compiled":
             derivatives = _compiled_derivatives(ocp, log)
-        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1, **(derivatives or {}))
-        solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": ocp.x, "p": ocp.p, "f": ocp.f, "g": ocp.g}, full)
+        free = free and derivatives is not None  # without a compiler the derivatives are CasADi's: no free variable
+        nx = ocp.x.shape[0]
+        x = ca.vertcat(ocp.x, ca.MX.sym("free")) if free else ocp.x
+        given = widened_derivatives(derivatives, nx) if free else derivatives
+        reporter = _IterationReporter(nx + free, ocp.g.shape[0])
+        full = dict(opts, iteration_callback=reporter, iteration_callback_step=1, **(given or {}))
+        solver = ca.nlpsol("crutch_ocp", "ipopt", {"x": x, "p": ocp.p, "f": ocp.f, "g": ocp.g}, full)
         if structure not in _DERIVATIVES:
             if len(_DERIVATIVES) >= _MAX_CACHED:
                 _DERIVATIVES.pop(next(iter(_DERIVATIVES)))
             # CasADi's own (expanded) unless compiled ones were given: the next solver of this structure reuses them
             _DERIVATIVES[structure] = derivatives or {opt: solver.get_function(name)
                                                       for opt, name in _DERIVATIVE_FUNCTIONS.items()}
-        _SOLVERS[key] = (solver, reporter)
+        _SOLVERS[key] = (solver, reporter, free)
     return _SOLVERS[key]
 
 
@@ -273,21 +316,26 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None
         opts.update(WARM_START_OPTIONS)
     opts.update(options or {})
     opts["expand"] = True
-    solver, reporter = _solver(ocp, opts, log)
+    solver, reporter, free = _solver(ocp, opts, log)
     reporter.start(progress)
     t0 = time.perf_counter()
     args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
     if warm:
         args["lam_g0"], args["lam_x0"] = lam_g0, lam_x0
+    if free:  # the free variable: started at 0, unbounded, no multiplier
+        for name, value in (("x0", 0.0), ("lbx", -np.inf), ("ubx", np.inf), ("lam_x0", 0.0)):
+            if name in args:
+                args[name] = np.append(args[name], value)
     sol = solver(**args)
     elapsed = time.perf_counter() - t0
     if reporter.stop is not None:
         raise reporter.stop
     stats = solver.stats()
-    x = np.array(sol["x"]).ravel()
+    n = ocp.x.shape[0]
+    x = np.array(sol["x"]).ravel()[:n]
     g = np.array(sol["g"]).ravel()
     viol = float(max(np.max(ocp.lbg - g, initial=0.0), np.max(g - ocp.ubg, initial=0.0)))
     status = stats.get("return_status", "unknown")
     converged = bool(stats.get("success", False)) and status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-    return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel(), converged, status, int(stats.get("iter_count", -1)),
+    return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel()[:n], converged, status, int(stats.get("iter_count", -1)),
                         elapsed, float(sol["f"]), viol)

@@ -89,3 +89,12 @@ def test_sweep_writes_json_csv_dashboard_and_opensim_files(tmp_path, capsys):
     assert "Recommended" in html and data["recommendation"]["reason"][:20] in html.replace("&#x27;", "'")
     for name in ("locked.mot", "locked.sto", "setting_0.mot", "setting_0.sto"):
         assert (out / "predictions" / name).stat().st_size > 1000
+
+
+def test_a_bad_skip_unregularised_setting_exits_2_before_solving(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("KAFO_SKIP_UNREGULARISED", "sometimes")
+    for command in (["predict", *SUBJECT], ["sweep", *SUBJECT, "--ka", "30"]):
+        rc = main([*command, "--out", str(tmp_path / "out")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "KAFO_SKIP_UNREGULARISED='sometimes'" in err and "Traceback" not in err
+        assert not (tmp_path / "out").exists()

@@ -6,6 +6,8 @@ multiplier warm start) is the same for any problem with the ``CrutchOCP`` interf
 
 from __future__ import annotations
 
+import re
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -94,7 +96,7 @@ def test_a_second_solver_of_the_same_problem_reuses_the_generated_derivatives():
     problem = Rosenbrock(0.9)
     cold = solve_ocp(problem, np.array([-1.2, 1.0]))
     warm = solve_ocp(problem, cold.x, lam_g0=cold.lam_g, lam_x0=cold.lam_x)
-    solvers = [s for key, (s, _) in _SOLVERS.items() if key.startswith(problem.structure_key())]
+    solvers = [s for key, (s, _, _) in _SOLVERS.items() if key.startswith(problem.structure_key())]
     assert len(solvers) == 2
     hessians = {s.get_function("nlp_hess_l").__hash__() for s in solvers}
     assert len(hessians) == 1  # one generated Hessian serves both solvers
@@ -134,3 +136,72 @@ def test_an_unusable_linear_solver_is_a_clear_error_before_any_solve(monkeypatch
     with pytest.raises(ValueError, match=words):
         solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=lambda it, info: seen.append(it))
     assert seen == []  # IPOPT never started
+
+
+def _iteration_lines(text: str) -> list[list[str]]:
+    """IPOPT's iteration lines (print_level 5) split into columns: iter objective inf_pr inf_du lg(mu) ||d|| lg(rg) ..."""
+    return [line.split() for line in text.splitlines() if re.match(r"^\s*\d+r?\s+-?\d\.\d+e[+-]\d+\s", line)]
+
+
+def test_the_free_variable_makes_ipopt_skip_the_unregularised_factorisation(monkeypatch, capfd):
+    """With ``KAFO_SKIP_UNREGULARISED=1`` and given derivatives, IPOPT solves one more variable, regularises the
+    Hessian at every iteration after its degeneracy test (lg(rg) always a number), and reaches the same optimum."""
+    from kafo_tuner import solve
+
+    problem = Rosenbrock(0.85)
+    plain = ca.nlpsol("plain", "ipopt", {"x": problem.x, "p": problem.p, "f": problem.f, "g": problem.g},
+                      {"ipopt.print_level": 0, "print_time": False})
+    own = {opt: plain.get_function(name) for opt, name in solve._DERIVATIVE_FUNCTIONS.items()}
+    monkeypatch.setattr(solve, "_compiled_derivatives", lambda ocp, log: own)  # Rosenbrock has no node library
+    monkeypatch.setenv(solve.DERIVATIVES_ENV, "compiled")
+    opts = {"ipopt.print_level": 5, "ipopt.tol": 1e-10}
+    monkeypatch.delenv(solve.SKIP_UNREGULARISED_ENV, raising=False)
+    without = solve_ocp(problem, np.array([-1.2, 1.0]), options=opts)
+    log_without = capfd.readouterr().out
+    monkeypatch.setenv(solve.SKIP_UNREGULARISED_ENV, "1")
+    with_free = solve_ocp(problem, np.array([-1.2, 1.0]), options=opts)
+    log_with = capfd.readouterr().out
+    assert re.search(r"Total number of variables\.*:\s+2\b", log_without)
+    assert re.search(r"Total number of variables\.*:\s+3\b", log_with)
+    assert without.converged and with_free.converged
+    assert with_free.x.shape == (2,) and with_free.lam_x.shape == (2,)
+    np.testing.assert_allclose(with_free.x, without.x, atol=1e-7)
+    assert np.hypot(*with_free.x) == pytest.approx(0.85, abs=1e-8)
+    # lg(rg) is "-" where the unregularised matrix was kept; with the free variable that never happens after
+    # IPOPT's degeneracy test (its first three iterations)
+    assert any(cols[6] == "-" for cols in _iteration_lines(log_without)[1:])
+    later = _iteration_lines(log_with)[4:]
+    assert later and all(cols[6] != "-" for cols in later)
+
+
+def test_widened_derivatives_add_a_zero_row_and_column():
+    """The widened gradient, Jacobian and Hessian equal the originals with zeros for the extra variable."""
+    from kafo_tuner.solve import _DERIVATIVE_FUNCTIONS, widened_derivatives
+
+    problem = Rosenbrock()
+    plain = ca.nlpsol("plain", "ipopt", {"x": problem.x, "p": problem.p, "f": problem.f, "g": problem.g},
+                      {"ipopt.print_level": 0, "print_time": False})
+    own = {opt: plain.get_function(name) for opt, name in _DERIVATIVE_FUNCTIONS.items()}
+    wide = widened_derivatives(own, 2)
+    x, xa, p, lam = [0.3, -0.7], [0.3, -0.7, 12.0], np.zeros(0), [2.5]
+    f, grad = own["grad_f"](x, p)
+    fw, gradw = wide["grad_f"](xa, p)
+    assert float(fw) == pytest.approx(float(f)) and np.allclose(np.array(gradw).ravel(), [*np.array(grad).ravel(), 0])
+    _, jac = own["jac_g"](x, p)
+    _, jacw = wide["jac_g"](xa, p)
+    assert np.allclose(np.array(jacw), np.hstack([np.array(jac), np.zeros((1, 1))]))
+    hess = np.array(own["hess_lag"](x, p, 1.0, lam))
+    hessw = np.array(wide["hess_lag"](xa, p, 1.0, lam))
+    expected = np.zeros((3, 3))
+    expected[:2, :2] = hess
+    assert np.allclose(hessw, expected)
+
+
+def test_a_bad_skip_unregularised_setting_is_a_clear_error_before_any_solve(monkeypatch):
+    from kafo_tuner.solve import SKIP_UNREGULARISED_ENV
+
+    monkeypatch.setenv(SKIP_UNREGULARISED_ENV, "maybe")
+    seen = []
+    with pytest.raises(ValueError, match="KAFO_SKIP_UNREGULARISED='maybe'"):
+        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=lambda it, info: seen.append(it))
+    assert seen == []
