@@ -1,5 +1,6 @@
 """kafo-tuner: predict crutch-assisted walking with an active KAFO and choose its knee setting."""
 
+from .check import check_prediction
 from .knee import KneeTrajectory, PerLegKnee
 from .model import CrutchModel, build_model
 from .predict import predict
@@ -9,5 +10,5 @@ from .subject import Device, Subject
 from .sweep import sweep
 
 __all__ = ["CrutchModel", "Device", "KneeTrajectory", "PerLegKnee", "Prediction", "StopSolve", "Subject", "build_model",
-           "predict", "sweep"]
+           "check_prediction", "predict", "sweep"]
 __version__ = "0.1.0"

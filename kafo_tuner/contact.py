@@ -200,11 +200,40 @@ def _vec3(x: Any) -> np.ndarray:
     return arr
 
 
+def _softplus_np(x: np.ndarray | float, sharpness: float) -> np.ndarray:
+    """numpy softplus log(1 + exp(b x)) / b, overflow-free (units of x)."""
+    bx = sharpness * np.asarray(x, dtype=float)
+    return np.where(bx > 0, bx + np.log1p(np.exp(-np.abs(bx))), np.log1p(np.exp(np.minimum(bx, 0.0)))) / sharpness
+
+
+def _with_friction_np(normal: float, v: np.ndarray, mu: float, smoothing: SmoothingParameters) -> np.ndarray:
+    """[Ft_x, Fn, Ft_z] (N): the normal force and the smooth Coulomb friction against the slip (numpy)."""
+    slip = np.sqrt(v[0] ** 2 + v[2] ** 2 + smoothing.slip_epsilon ** 2)
+    scale = -mu * normal * np.tanh(slip / smoothing.friction_reference_velocity) / slip
+    return np.array([scale * v[0], normal, scale * v[2]])
+
+
 def foot_unit_force(group: str, p: Any, v: Any) -> np.ndarray:
-    """Ground force (N, world, shape (3,)) on a foot unit at position p (m) with velocity v (m/s)."""
-    return np.asarray(foot_unit_force_function(group)(_vec3(p), _vec3(v))).reshape(3)
+    """Ground force (N, world, shape (3,)) on a foot unit at position p (m) with velocity v (m/s).
+
+    Plain numpy from the parameters, independent of the CasADi graph the OCP uses (same smooth law)."""
+    p, v = _vec3(p), _vec3(v)
+    par, sm = foot_unit_parameters(group), smoothing_parameters()
+    depth = _softplus_np(par.resting_length - p[_UP], sm.penetration_sharpness)
+    normal = float(par.stiffness * depth * _softplus_np(1.0 + par.damping * -v[_UP], sm.damping_sharpness))
+    return _with_friction_np(normal, v, par.friction, sm)
 
 
 def crutch_tip_force(radius: float, p: Any, v: Any) -> np.ndarray:
-    """Ground force (N, world, shape (3,)) on a crutch tip of radius r (m), centre p, velocity v."""
-    return np.asarray(crutch_tip_force_function(float(radius))(_vec3(p), _vec3(v))).reshape(3)
+    """Ground force (N, world, shape (3,)) on a crutch tip of radius r (m), centre p, velocity v.
+
+    Plain numpy from the parameters, independent of the CasADi graph the OCP uses (same smooth law)."""
+    radius = float(radius)
+    if not radius > 0.0:
+        raise ValueError(f"crutch tip radius must be positive, got {radius!r} m")
+    p, v = _vec3(p), _vec3(v)
+    par, sm = crutch_tip_parameters(), smoothing_parameters()
+    d = _softplus_np(radius - p[_UP], sm.penetration_sharpness)
+    elastic = par.stiffness * d * np.sqrt(d + _HERTZ_SQRT_FLOOR_M)
+    normal = float(elastic * _softplus_np(1.0 + 1.5 * par.damping * -v[_UP], sm.damping_sharpness))
+    return _with_friction_np(normal, v, par.friction, sm)

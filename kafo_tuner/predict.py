@@ -13,13 +13,14 @@ from typing import Callable, Mapping
 import numpy as np
 import pinocchio as pin
 
-from .contact import crutch_tip_force, foot_unit_force
 from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
 from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
 from .patterns import CONTACTS, load_pattern
+from .check import (CHECK_LIMITS, _knee_targets, _point_errors, between_node_errors,  # noqa: F401
+                    independent_check, infeasibility_evidence, torques_over_bounds)
 from .prediction import Prediction
 from .reference import ReferenceCycle, get_reference, resample
 from .refine import halved_bound_multipliers, halved_constraint_multipliers
@@ -27,8 +28,7 @@ from .solve import DEFAULT_TOLERANCE, INFEASIBLE_STATUSES, ProgressFn, solve_ocp
 from .subject import Device, Subject
 from .template import gait_targets
 
-CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mismatch_n": 2.5, "knee_error_rad": 1e-6,
-                "swing_contact_force_n": 5.0}
+# the independent check (CHECK_LIMITS, independent_check, ...) lives in check.py
 
 # IPOPT start for a constant-rate solution refined onto another mesh. Measured (SCI subject, default to
 # fine mesh): locked knee 101-302 iterations where the standard start wandered past 250 to 5x the objective
@@ -66,9 +66,9 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
 
     ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
 
-    The result carries ``converged``, ``status`` and the independent ``check``; a setting the
-    motor or the hips cannot produce ends with ``infeasible_reason`` set (``_infeasibility_evidence``); a solve
-    that only ran out of iterations leaves it None. ``collocation`` is
+    The result carries ``converged``, ``status`` and the independent ``check`` (check.py); ``infeasible_reason``
+    is set only where IPOPT proves local infeasibility (``check.infeasibility_evidence``); any other stop
+    (iterations, time, restoration) leaves it None: not converged. ``collocation`` is
     ``"trapezoidal"``, ``"hermite_simpson"`` (each interval's midpoint a collocation point too) or
     ``"constant_rates"`` (jerk and torque rate held over each interval, the states integrated exactly,
     contact also held halfway through each interval; solved from a trapezoidal solution first unless
@@ -350,7 +350,8 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         measures = measures_between_nodes(model, time, sol.q, sol.qd, stance)
     except ValueError as err:  # a degenerate cycle: keep the result, say why no measures
         check["measures_error"] = str(err)
-    infeasible = None if out.converged else _infeasibility_evidence(out.status, check, device, limits, knee)
+    infeasible = None if out.converged else _infeasibility_evidence(out.status, check, device, limits, knee,
+                                                                   out.max_violation)
     return Prediction(
         converged=out.converged, status=out.status, iterations=out.iterations, solve_time_s=out.solve_time_s,
         time=time, q=sol.q, qd=sol.qd, qdd=sol.qdd, tau=sol.tau, grf=grf, grf_moments=moments, grf_points=points,
@@ -367,151 +368,5 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
                "multipliers": {"lam_g": out.lam_g.tolist(), "lam_x": out.lam_x.tolist()}})
 
 
-def _infeasibility_evidence(status: str, check: Mapping, device: Device, limits: Mapping[str, float],
-                            knee: KneeSetting) -> str | None:
-    """Why a solve that stopped short says the setting cannot be walked, or None when nothing says so.
-
-    Evidence is an IPOPT stop for local infeasibility, or a torque the last iterate's motion demands
-    (recomputed by Pinocchio) above its bound by more than the independent check's torque tolerance
-    (``CHECK_LIMITS["torque_mismatch_nm"]``): a solution that passes the check may itself demand that much
-    over the bound, so a smaller excess says nothing. A stop for iterations or time with every torque within
-    that is only a failure to converge: where IPOPT ends depends on where it starts (README, Known
-    limitations (1)), so such a stop says nothing about the setting.
-    """
-    over = _torques_over_bounds(check.get("torque_demand_nm", {}), device, limits)
-    if not over and status not in INFEASIBLE_STATUSES:
-        return None
-    evidence = "; ".join(over) if over else "no torque above its bound at the last iterate"
-    return f"no feasible gait found for {describe_setting(knee)} (IPOPT: {status}); {evidence}"
-
-
-def _torques_over_bounds(demand: Mapping[str, float], device: Device, limits: Mapping[str, float]) -> list[str]:
-    """Each knee or hip torque the motion demands above the motor limit or the hip capacity bound (N m) by more
-    than the independent check's torque tolerance."""
-    margin = CHECK_LIMITS["torque_mismatch_nm"]
-    over = []
-    for k in KNEES:
-        need = demand.get(k, 0.0)
-        if need > device.knee_motor_peak_torque_nm + margin:
-            over.append(f"{k} needs {need:.1f} N m, above the motor limit {device.knee_motor_peak_torque_nm:g} N m")
-    for h, lim in limits.items():
-        need = demand.get(h, 0.0)
-        if need > lim + margin:
-            over.append(f"{h} needs {need:.1f} N m, above the hip capacity bound {lim:.1f} N m")
-    return over
-
-
-def _knee_targets(setting: KneeSetting, time: np.ndarray, stance: Mapping[str, np.ndarray]) -> dict:
-    """theta(t) from each foot's swing start (from the contact schedule and node times), 0 elsewhere."""
-    out = {}
-    for side in ("r", "l"):
-        target = np.zeros(len(time))
-        knee = knee_for_side(setting, side)
-        if knee is not None:
-            on = np.asarray(stance[f"foot_{side}"], bool)
-            starts = np.where(on[:-1] & ~on[1:])[0] + 1
-            t0 = time[starts[0]]
-            T = time[-1] - time[0]
-            t_rel = np.mod(time - t0, T)
-            target = np.where(t_rel <= knee.t_c + 1e-12, knee.theta(np.minimum(t_rel, knee.t_c)), 0.0)
-        out[f"knee_angle_{side}"] = target
-    return out
-
-
-def _point_errors(model: CrutchModel, data, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray,
-                  grf: np.ndarray, on_ground: Mapping[str, bool]) -> tuple[dict[str, float], np.ndarray]:
-    """Pelvis residual, torque and contact mismatches at one time point (``pinocchio.rnea``, contact models).
-
-    Returns the errors and the joint torques the motion demands (all 31 coordinates, N m / N).
-    """
-    radius = model.device.crutch_tip_radius_m
-    qp, vp, ap = model.to_pin(q), model.to_pin(qd), model.to_pin(qdd)
-    pin.forwardKinematics(model.pin, data, qp, vp)
-    fext = pin.StdVec_Force()
-    for _ in range(model.pin.njoints):
-        fext.append(pin.Force.Zero())
-    err = {"contact_mismatch_n": 0.0, "swing_contact_force_n": 0.0}
-    for c in CONTACTS:
-        sl = GRF_SLICES[c]
-        side = c[-1]
-        F = grf[sl.start:sl.start + 3]
-        if c.startswith("foot"):
-            mid = model.point_position(model.foot_mid_name(side), q)
-            M = grf[sl.start + 3:sl.start + 6] + np.cross(mid, F)
-            model_f, model_m = np.zeros(3), np.zeros(3)
-            for n in model.foot_unit_names(side):
-                p = model.point_position(n, q)
-                f = foot_unit_force(model.foot_unit_group(n), p, model.point_velocity(n, q, qd))
-                model_f += f
-                model_m += np.cross(p - mid, f)
-            mismatch = max(np.max(np.abs(model_f - F)), np.max(np.abs(model_m - grf[sl.start + 3:sl.start + 6])))
-        else:
-            tip = model.point_position(model.crutch_tip_name(side), q)
-            M = np.cross(tip - np.array([0.0, radius, 0.0]), F)
-            model_f = crutch_tip_force(radius, tip, model.point_velocity(model.crutch_tip_name(side), q, qd))
-            mismatch = np.max(np.abs(model_f - F))
-        if on_ground[c]:
-            err["contact_mismatch_n"] = max(err["contact_mismatch_n"], float(mismatch))
-        else:
-            err["swing_contact_force_n"] = max(err["swing_contact_force_n"], float(np.max(np.abs(model_f))))
-        jid = model.pin.getJointId(model.symbolic._wrench_joint(c))
-        fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(F, M))
-    demanded = model.from_pin(pin.rnea(model.pin, data, qp, vp, ap, fext))
-    err["pelvis_residual"] = float(np.max(np.abs(demanded[:6])))
-    err["torque_mismatch_nm"] = float(np.max(np.abs(demanded[6:] - tau)))
-    return err, demanded
-
-
-def between_node_errors(model: CrutchModel, sol: Guess, time: np.ndarray, stance: Mapping[str, np.ndarray],
-                        constant_rates: bool = False) -> dict[str, float]:
-    """The same errors at every interval midpoint; stance is the interval's.
-
-    Trapezoidal collocation imposes nothing there, so this estimates its discretisation error: q,
-    q-dot, q-ddot and tau are read off the collocated curves (cubic Hermite through each state and
-    its rate), the ground reactions linearly. A Hermite-Simpson solution carries its midpoints
-    (``sol.mid``, collocation points of their own), and those are checked.
-    """
-    data = model.pin.createData()
-    mid = sol.mid if sol.mid is not None else hermite_midpoints(sol, time, constant_rates)
-    q, qd, qdd, tau, grf = (mid[k] for k in ("q", "qd", "qdd", "tau", "grf"))
-    worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0}
-    for k in range(len(time) - 1):
-        err, _ = _point_errors(model, data, q[k], qd[k], qdd[k], tau[k], grf[k], {c: stance[c][k] for c in CONTACTS})
-        for name in worst:
-            worst[name] = max(worst[name], err[name])
-    return {k: round(v, 6) for k, v in worst.items()}
-
-
-def independent_check(model: CrutchModel, ocp: CrutchOCP, sol: Guess, time: np.ndarray,
-                      stance: Mapping[str, np.ndarray]) -> dict:
-    """Recompute dynamics with ``pinocchio.rnea`` and contact forces numerically at every node.
-
-    Reports the largest pelvis residual, torque mismatch, contact-force mismatch (stance) and
-    knee-trajectory error; ``passed`` is False if any exceeds ``CHECK_LIMITS``. ``between_nodes``
-    gives the same errors halfway between nodes: with trapezoidal collocation unconstrained there (an
-    estimate, not part of ``passed``); with Hermite-Simpson the midpoints are collocation points and
-    must pass too.
-    """
-    data = model.pin.createData()
-    knee_target = _knee_targets(ocp.spec.knee, time, stance)
-    worst = {"pelvis_residual": 0.0, "torque_mismatch_nm": 0.0, "contact_mismatch_n": 0.0, "knee_error_rad": 0.0,
-             "swing_contact_force_n": 0.0}
-    demand: dict[str, float] = {}
-    for k in range(len(time) - 1):  # node N is node 0 a cycle on
-        err, tau = _point_errors(model, data, sol.q[k], sol.qd[k], sol.qdd[k], sol.tau[k], sol.grf[k],
-                                 {c: stance[c][k] for c in CONTACTS})
-        for name, value in err.items():
-            worst[name] = max(worst[name], value)
-        for name in KNEES + HIPS:
-            i = model.coordinate_index(name)
-            demand[name] = max(demand.get(name, 0.0), float(abs(tau[i])))
-        for kname in KNEES:
-            col = model.coordinate_index(kname)
-            worst["knee_error_rad"] = max(worst["knee_error_rad"], float(abs(sol.q[k, col] - knee_target[kname][k])))
-    result = {k: round(v, 9) for k, v in worst.items()}
-    result["limits"] = dict(CHECK_LIMITS)
-    result["torque_demand_nm"] = {k: round(v, 3) for k, v in demand.items()}
-    result["between_nodes"] = between_node_errors(model, sol, time, stance, ocp.constant_rates)
-    checked = [worst] + ([result["between_nodes"]] if sol.mid is not None else [])
-    result["passed"] = all(w[k] <= CHECK_LIMITS[k] for w in checked for k in CHECK_LIMITS if k in w)
-    return result
+_infeasibility_evidence = infeasibility_evidence  # check.py: evidence only where IPOPT proves it
+_torques_over_bounds = torques_over_bounds

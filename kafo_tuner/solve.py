@@ -44,9 +44,11 @@ def tolerance_options(tol: float) -> dict:
             "ipopt.acceptable_constr_viol_tol": 10 * tol}
 
 
-# IPOPT stops that report local infeasibility; a stop for iterations, time or a too-small step says nothing
-# about whether the setting can be walked
-INFEASIBLE_STATUSES = frozenset({"Infeasible_Problem_Detected", "Restoration_Failed"})
+# IPOPT stops that prove local infeasibility: only Infeasible_Problem_Detected, where IPOPT converged to a
+# stationary point of the constraint violation with the violation above its tolerance. Restoration_Failed
+# means the restoration phase found no acceptable step from where the iterate was (it may be near feasible);
+# like a stop for iterations, time or a too-small step it says nothing about whether the setting can be walked.
+INFEASIBLE_STATUSES = frozenset({"Infeasible_Problem_Detected"})
 
 # Starting from a neighbouring solution and its multipliers: keep the point (tiny bound push) and
 # start the barrier parameter small, so IPOPT does not walk back to the central path first.

@@ -13,8 +13,10 @@ import json
 import numpy as np
 import pytest
 
-from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, predict
+from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, Subject, build_model, predict
+from kafo_tuner.check import CHECK_LIMITS, point_errors, stacked_grf
 from kafo_tuner.results_store import ResultStore, cached_predict
+from kafo_tuner.solve import INFEASIBLE_STATUSES
 from kafo_tuner.opensim_files import read_storage
 from kafo_tuner.prediction import ROTATIONAL
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
@@ -71,11 +73,26 @@ def test_per_leg_trajectory_moves_only_that_knee(per_leg, flexed):
     assert right_swing >= KneeTrajectory(k_a=40).t_c - 1e-9
 
 
-def test_flexed_knee_changes_the_gait(locked, flexed):
-    """Knee flexion in swing needs knee torque and changes the clinical measures."""
-    assert flexed.knee_peak_torque_nm > locked.knee_peak_torque_nm * 0 + 0.5
-    change = flexed.measures.change_against(locked.measures)
-    assert set(change) >= {"stride_length_m", "cadence_steps_per_min"}
+def test_flexed_knee_needs_another_knee_torque_than_the_straight_knee(flexed):
+    """Flexion itself changes the knee's load: at the flexed prediction's deepest swing flexion, the knee torque its
+    motion needs (Pinocchio, ground reactions zero in swing) differs from the torque the same motion with the knee
+    straight needs by more than the check's torque tolerance (the shank's weight acts at a lever that flexion
+    changes), and the prediction carries the former."""
+    col = flexed.coordinates.index("knee_angle_r")
+    k = int(np.argmax(flexed.q[:, col]))
+    assert not flexed.stance["foot_r"][k] and flexed.q[k, col] > np.radians(20)
+    model = build_model(Subject(**flexed.subject), Device(**flexed.device))
+    grf = stacked_grf(flexed)[k]
+    on = {c: bool(flexed.stance[c][k]) for c in flexed.stance}
+    _, flexed_need = point_errors(model, model.pin.createData(), flexed.q[k], flexed.qd[k], flexed.qdd[k],
+                                  flexed.tau[k], grf, on)
+    straight = [x[k].copy() for x in (flexed.q, flexed.qd, flexed.qdd)]
+    for x in straight:
+        x[col] = 0.0
+    _, straight_need = point_errors(model, model.pin.createData(), *straight, flexed.tau[k], grf, on)
+    tol = CHECK_LIMITS["torque_mismatch_nm"]
+    assert abs(flexed_need[col] - straight_need[col]) > tol
+    assert flexed.tau[k, flexed.torque_names.index("knee_angle_r")] == pytest.approx(flexed_need[col], abs=tol)
 
 
 def test_a_prediction_via_another_mesh_ends_on_its_own_mesh_and_counts_both_solves(sci_subject, locked):
@@ -94,17 +111,19 @@ def test_a_prediction_via_another_mesh_ends_on_its_own_mesh_and_counts_both_solv
 
 
 def test_failed_solve_is_reported_not_raised(sci_subject, locked):
-    """A solve that stops early (a 1 N m motor, 50 degrees, 150 iterations) is an answer, flagged, with evidence.
+    """A solve that stops early (a 1 N m motor, 50 degrees, 150 iterations) is an answer, flagged, not a verdict.
 
-    The evidence is the torque the last iterate's motion demands at knees and hips, recomputed
-    with Pinocchio. (The optimiser can swing the shank largely passively from the hip, so a weak
-    motor alone does not make the request provably infeasible: the test asserts the reporting.)
+    A stop for iterations proves nothing about the setting (only IPOPT's local-infeasibility stop does): it is
+    "not converged", with the torque the last iterate's motion demands at knees and hips (Pinocchio) reported.
     """
     weak = Device(knee_motor_peak_torque_nm=1.0)
     pred = predict(sci_subject, weak, knee=KneeTrajectory(k_a=50), mesh="coarse", warm_start=locked,
                    ipopt_options={"ipopt.max_iter": 150})
     assert not pred.converged and not pred.usable
-    assert "k_a=50" in pred.infeasible_reason and pred.status in pred.infeasible_reason
+    if pred.status in INFEASIBLE_STATUSES:
+        assert "k_a=50" in pred.infeasible_reason and pred.status in pred.infeasible_reason
+    else:
+        assert pred.infeasible_reason is None, pred.infeasible_reason
     demand = pred.check["torque_demand_nm"]
     assert set(demand) >= set(KNEES) and all(v >= 0 for v in demand.values())
     assert pred.knee_torque_limit_nm == 1.0
