@@ -44,9 +44,19 @@ def _float_env(name: str, default: float) -> float:
     return value
 
 
+def _optional_float_env(name: str) -> float | None:
+    raw = os.environ.get(name)
+    return None if raw is None or raw.strip() == "" else _float_env(name, 1.0)
+
+
+def _hosts_env(name: str) -> tuple[str, ...]:
+    raw = os.environ.get(name) or ""
+    return tuple(h.strip() for h in raw.split(",") if h.strip())
+
+
 @dataclass(frozen=True)
 class Settings:
-    """Where jobs are kept, where predictions run, where results are cached."""
+    """Where jobs are kept, where predictions run, where results are cached; who may use the service."""
 
     database_url: str = field(default_factory=default_database_url)
     dask_scheduler: str | None = None
@@ -55,11 +65,20 @@ class Settings:
     concurrent_jobs: int = 1
     lease_s: float = 30.0
     poll_s: float = 1.0
+    tokens: dict[str, str] = field(default_factory=dict)  # client name -> SHA-256 hex of its token; {} = open
+    allowed_hosts: tuple[str, ...] = ("*",)  # Host header values served (TrustedHostMiddleware)
+    max_active_jobs: int = 4  # queued + running jobs per client
+    max_body_bytes: int = 64 * 1024  # request bodies beyond this get 413
+    retention_days: float | None = None  # finished jobs older than this are deleted with their results
 
     @classmethod
     def from_env(cls) -> "Settings":
         """Read KAFO_DATABASE_URL, KAFO_DASK_SCHEDULER, KAFO_CACHE_DIR, KAFO_WORKERS, KAFO_CONCURRENT_JOBS,
-        KAFO_JOB_LEASE_S."""
+        KAFO_JOB_LEASE_S, KAFO_API_TOKEN / KAFO_API_TOKEN_FILE, KAFO_ALLOWED_HOSTS, KAFO_MAX_ACTIVE_JOBS,
+        KAFO_MAX_BODY_BYTES, KAFO_RETENTION_DAYS (ValueError on a bad value)."""
+        from .access import tokens_from_env
+
+        hosts = _hosts_env("KAFO_ALLOWED_HOSTS")
         return cls(
             database_url=os.environ.get("KAFO_DATABASE_URL") or default_database_url(),
             dask_scheduler=os.environ.get("KAFO_DASK_SCHEDULER") or None,
@@ -67,9 +86,19 @@ class Settings:
             workers=_int_env("KAFO_WORKERS", os.cpu_count() or 1, minimum=0),
             concurrent_jobs=_int_env("KAFO_CONCURRENT_JOBS", 1, minimum=1),
             lease_s=_float_env("KAFO_JOB_LEASE_S", 30.0),
+            tokens=tokens_from_env(),
+            allowed_hosts=hosts or ("localhost", "127.0.0.1", "::1"),
+            max_active_jobs=_int_env("KAFO_MAX_ACTIVE_JOBS", 4, minimum=1),
+            max_body_bytes=_int_env("KAFO_MAX_BODY_BYTES", 64 * 1024, minimum=1024),
+            retention_days=_optional_float_env("KAFO_RETENTION_DAYS"),
         )
 
     @property
     def runs_jobs(self) -> bool:
         """False for an API-only instance (KAFO_WORKERS=0 and no Dask scheduler)."""
         return self.workers > 0 or bool(self.dask_scheduler)
+
+    @property
+    def open_access(self) -> bool:
+        """True when no token is configured: every client is the one client ``default``."""
+        return not self.tokens

@@ -4,19 +4,23 @@ A job moves queued -> running -> done | failed | cancelled. A running job holds 
 service instance renews; when an instance dies, the lease runs out and any instance (the
 restarted one included) claims the job again, so no job is lost. Claims are a conditional UPDATE,
 safe with several instances on one database. A job interrupted ``MAX_ATTEMPTS`` times fails.
+Each job belongs to the API client that submitted it (``client``: a token's name); the API side
+of the store only shows, cancels and deletes a client's own jobs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import uuid
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any, Iterator
 
-from sqlalchemy import (Boolean, DateTime, Integer, String, Text, create_engine, event, func, or_, select,
-                        update)
+from sqlalchemy import (Boolean, DateTime, Integer, String, Text, create_engine, delete, event, func, inspect,
+                        or_, select, text, update)
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
@@ -49,7 +53,8 @@ class JobRow(Base):
     current: Mapped[str | None] = mapped_column(String(200), nullable=True)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
-    owner: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    owner: Mapped[str | None] = mapped_column(String(64), nullable=True)  # the service instance running it
+    client: Mapped[str] = mapped_column(String(64), index=True, default="default")  # who submitted it
     lease_until: Mapped[datetime | None] = mapped_column(DateTime, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, index=True)
     started_at: Mapped[datetime | None] = mapped_column(DateTime, nullable=True)
@@ -63,6 +68,7 @@ class Job:
 
     id: str
     status: str
+    client: str
     request: dict[str, Any]
     result: dict[str, Any] | None
     error: str | None
@@ -79,7 +85,7 @@ class Job:
     @classmethod
     def of(cls, row: JobRow, with_payload: bool = True) -> "Job":
         """Snapshot of a row (``with_payload=False`` skips parsing request and result)."""
-        return cls(id=row.id, status=row.status,
+        return cls(id=row.id, status=row.status, client=row.client or "default",
                    request=json.loads(row.request_json) if with_payload else {},
                    result=json.loads(row.result_json) if with_payload and row.result_json else None,
                    error=row.error, done=row.progress_done, total=row.progress_total, current=row.current,
@@ -93,7 +99,10 @@ def make_engine(url: str) -> Engine:
     if url.startswith("sqlite"):
         path = url.split(":///", 1)[1] if ":///" in url else ""
         if path and path != ":memory:":
-            Path(path).expanduser().parent.mkdir(parents=True, exist_ok=True)
+            db = Path(path).expanduser()
+            db.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+            if not db.exists():  # created readable by its owner only (SQLite gives -wal/-shm the same mode)
+                os.close(os.open(db, os.O_CREAT | os.O_WRONLY, 0o600))
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30},
                                pool_size=20, max_overflow=20)
 
@@ -109,13 +118,40 @@ def make_engine(url: str) -> Engine:
     return create_engine(url, pool_pre_ping=True)
 
 
+def prediction_ids(result: dict[str, Any] | None) -> set[str]:
+    """Prediction ids a stored sweep result refers to (baseline and settings)."""
+    out: set[str] = set()
+    for s in [(result or {}).get("baseline") or {}, *((result or {}).get("settings") or [])]:
+        if isinstance(s, dict) and s.get("prediction_id"):
+            out.add(str(s["prediction_id"]))
+    return out
+
+
+class QuotaExceeded(Exception):
+    """A client already has as many queued and running jobs as it may."""
+
+    def __init__(self, active: int, limit: int) -> None:
+        super().__init__(f"{active} jobs queued or running; at most {limit} per client")
+        self.active, self.limit = active, limit
+
+
+def _add_missing_columns(engine: Engine) -> None:
+    """Columns added since a database was created (``client``): ALTER TABLE, old jobs go to ``default``."""
+    columns = {c["name"] for c in inspect(engine).get_columns(JobRow.__tablename__)}
+    if "client" not in columns:
+        with engine.begin() as conn:
+            conn.execute(text(f"ALTER TABLE {JobRow.__tablename__} ADD COLUMN client VARCHAR(64) "
+                              "NOT NULL DEFAULT 'default'"))
+
+
 class JobStore:
-    """Create, list, claim, update and cancel jobs."""
+    """Create, list, claim, update, cancel and delete jobs."""
 
     def __init__(self, url: str) -> None:
         self.url = url
         self.engine = make_engine(url)
         Base.metadata.create_all(self.engine)
+        _add_missing_columns(self.engine)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
 
     def session(self) -> Session:
@@ -132,35 +168,58 @@ class JobStore:
             return False
 
     # ------------------------------------------------------------------ API side
-    def create(self, request: dict[str, Any], total: int) -> Job:
-        """Queue a new job for ``request`` (JSON-safe dict) with ``total`` predictions."""
+    def create(self, request: dict[str, Any], total: int, client: str = "default",
+               max_active: int | None = None) -> Job:
+        """Queue a new job of ``client`` for ``request`` (JSON-safe dict) with ``total`` predictions.
+
+        QuotaExceeded if ``client`` already has ``max_active`` jobs queued or running (the row is
+        inserted first and counted in the same transaction, so concurrent submissions cannot pass)."""
         now = utcnow()
-        row = JobRow(id=str(uuid.uuid4()), status="queued", request_json=json.dumps(request), progress_done=0,
-                     progress_total=total, cancel_requested=False, attempts=0, created_at=now, updated_at=now)
+        row = JobRow(id=str(uuid.uuid4()), status="queued", client=client, request_json=json.dumps(request),
+                     progress_done=0, progress_total=total, cancel_requested=False, attempts=0, created_at=now,
+                     updated_at=now)
         with self.session() as s, s.begin():
             s.add(row)
+            s.flush()
+            if max_active is not None:
+                active = int(s.scalar(select(func.count()).select_from(JobRow).where(
+                    JobRow.client == client, JobRow.status.in_(("queued", "running")))) or 0)
+                if active > max_active:
+                    s.rollback()
+                    raise QuotaExceeded(active - 1, max_active)
         return Job.of(row)
 
-    def get(self, job_id: str, with_payload: bool = True) -> Job | None:
-        """The job, or None."""
+    def get(self, job_id: str, with_payload: bool = True, client: str | None = None) -> Job | None:
+        """The job (only if it is ``client``'s, when given), or None."""
         with self.session() as s:
             row = s.get(JobRow, job_id)
-            return None if row is None else Job.of(row, with_payload)
+            if row is None or (client is not None and row.client != client):
+                return None
+            return Job.of(row, with_payload)
 
-    def list(self, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[Job], int]:
-        """Jobs newest first (without request/result) and the total count."""
+    def list(self, status: str | None = None, limit: int = 50, offset: int = 0,
+             client: str | None = None, with_request: bool = False) -> tuple[list[Job], int]:
+        """Jobs newest first (``client``'s only, when given; without result) and the total count."""
         with self.session() as s:
             q = select(JobRow)
             c = select(func.count()).select_from(JobRow)
+            if client is not None:
+                q, c = q.where(JobRow.client == client), c.where(JobRow.client == client)
             if status:
                 q, c = q.where(JobRow.status == status), c.where(JobRow.status == status)
             rows = s.scalars(q.order_by(JobRow.created_at.desc()).limit(limit).offset(offset)).all()
-            return [Job.of(r, with_payload=False) for r in rows], int(s.scalar(c) or 0)
+            jobs = [Job.of(r, with_payload=False) for r in rows]
+            if with_request:
+                jobs = [dataclasses.replace(j, request=json.loads(r.request_json)) for j, r in zip(jobs, rows)]
+            return jobs, int(s.scalar(c) or 0)
 
-    def counts(self) -> dict[str, int]:
-        """Number of jobs per status."""
+    def counts(self, client: str | None = None) -> dict[str, int]:
+        """Number of jobs per status (``client``'s only, when given)."""
+        q = select(JobRow.status, func.count())
+        if client is not None:
+            q = q.where(JobRow.client == client)
         with self.session() as s:
-            rows = s.execute(select(JobRow.status, func.count()).group_by(JobRow.status)).all()
+            rows = s.execute(q.group_by(JobRow.status)).all()
         out = {st: 0 for st in STATUSES}
         out.update({st: int(n) for st, n in rows})
         return out
@@ -175,6 +234,34 @@ class JobStore:
             s.execute(update(JobRow).where(JobRow.id == job_id, JobRow.status == "running")
                       .values(cancel_requested=True, updated_at=now))
         return self.get(job_id)
+
+    def delete(self, job_id: str) -> Job | None:
+        """Remove a job that is not running (returns it, with its result, for cleaning up); None if absent."""
+        with self.session() as s, s.begin():
+            row = s.get(JobRow, job_id)
+            if row is None:
+                return None
+            job = Job.of(row)
+            if row.status == "running":
+                return job  # the caller answers 409: cancel it first
+            s.execute(delete(JobRow).where(JobRow.id == job_id, JobRow.status != "running"))
+        return job
+
+    def finished_before(self, cutoff: datetime) -> list[str]:
+        """Ids of jobs that finished before ``cutoff`` (naive UTC)."""
+        with self.session() as s:
+            return list(s.scalars(select(JobRow.id).where(JobRow.status.in_(FINAL), JobRow.finished_at < cutoff)))
+
+    def prediction_ids_in_use(self, exclude: str | None = None) -> set[str]:
+        """Every prediction id named in the stored results of jobs other than ``exclude``."""
+        ids: set[str] = set()
+        with self.session() as s:
+            q = select(JobRow.result_json).where(JobRow.result_json.is_not(None))
+            if exclude is not None:
+                q = q.where(JobRow.id != exclude)
+            for raw in s.scalars(q):
+                ids.update(prediction_ids(json.loads(raw)))
+        return ids
 
     # ------------------------------------------------------------------ worker side
     def claim(self, owner: str, lease_s: float) -> Job | None:

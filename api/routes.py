@@ -1,4 +1,8 @@
-"""Routes under /v1: sweeps as jobs, their results, figures and files, health."""
+"""Routes under /v1: sweeps as jobs, their results, figures and files, health.
+
+Every route but /v1/health needs the caller's bearer token when tokens are configured
+(``access.current_client``); a client sees, cancels and deletes only its own jobs.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body, HTTPException, Path as PathParam, Query, Request, Response
+from fastapi import APIRouter, Body, Depends, HTTPException, Path as PathParam, Query, Request, Response
 from fastapi.responses import JSONResponse
 
 from kafo_tuner import __version__
@@ -16,14 +20,32 @@ from kafo_tuner.results_store import ResultStore
 from kafo_tuner.subject import Device, Subject
 from kafo_tuner.sweep import KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepResult, expand_grid
 
-from .jobs import Job, JobStore
+from .access import Client, current_client
+from .cleanup import remove_job
+from .figure_store import FigureStore
+from .jobs import Job, JobStore, QuotaExceeded
 from .schemas import (ErrorBody, FigureSet, Health, JobCreated, JobLinks, JobList, JobStatus, JobSummary,
-                      Progress, SweepRequest, ValidationReport, iso)
+                      Progress, SweepRequest, ValidationErrorBody, ValidationReport, iso)
 
-router = APIRouter(prefix="/v1")
+RETRY_AFTER_S = 60
+MAX_OFFSET = 1_000_000_000
 
-NOT_FOUND = {404: {"model": ErrorBody, "description": "No such job or setting."}}
+AUTH = {401: {"model": ErrorBody, "description": "No valid bearer token (when the service has tokens)."}}
+INVALID = {422: {"model": ValidationErrorBody, "description": (
+    "Invalid input: per field, where (loc), the rule (msg) and a short excerpt of the value.")}}
+BODY = {413: {"model": ErrorBody, "description": "Request body too large."},
+        415: {"model": ErrorBody, "description": "The body is not JSON (Content-Type: application/json)."}}
+UNSAFE = {403: {"model": ErrorBody, "description": "Refused: sent from a page of another origin."},
+          415: {"model": ErrorBody, "description": "A body or content type other than JSON was sent."}}
+NOT_FOUND = {404: {"model": ErrorBody, "description": "No such job (of this client) or setting."}}
 NOT_READY = {409: {"model": ErrorBody, "description": "The job has no results yet (or none for this setting)."}}
+GONE = {410: {"model": ErrorBody, "description": "The prediction is no longer in the results cache."}}
+
+HOST = {400: {"description": "The Host header is not one of the service's names (KAFO_ALLOWED_HOSTS).",
+              "content": {"text/plain": {"schema": {"type": "string"}}}}}
+
+router = APIRouter(prefix="/v1", responses={**HOST, **INVALID})
+jobs_router = APIRouter(dependencies=[Depends(current_client)], responses={**AUTH})
 JobId = Annotated[str, PathParam(description="Job id returned by POST /v1/sweeps.",
                                  examples=["3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10"])]
 Label = Annotated[str, PathParam(description="'baseline' (locked knee) or the setting's grid index (0, 1, ...).",
@@ -52,6 +74,10 @@ def _results(request: Request) -> ResultStore:
     return ResultStore(request.app.state.settings.cache_dir)
 
 
+def _figures(request: Request) -> FigureStore:
+    return request.app.state.figures
+
+
 def _links(job_id: str) -> JobLinks:
     base = f"/v1/sweeps/{job_id}"
     return JobLinks(self=base, cancel=f"{base}/cancel", figures=f"{base}/figures", page=f"/?job={job_id}")
@@ -59,14 +85,14 @@ def _links(job_id: str) -> JobLinks:
 
 def _summary_fields(job: Job) -> dict[str, Any]:
     progress = Progress(done=job.done, total=job.total, current=job.current)
-    return {"id": job.id, "status": job.status, "progress": progress,
+    return {"id": job.id, "status": job.status, "request": job.request, "progress": progress,
             "error": job.error, "attempts": job.attempts, "cancel_requested": job.cancel_requested,
             "created_at": iso(job.created_at), "started_at": iso(job.started_at), "finished_at": iso(job.finished_at),
             "links": _links(job.id)}
 
 
-def _job_or_404(request: Request, job_id: str) -> Job:
-    job = _store(request).get(job_id)
+def _job_or_404(request: Request, job_id: str, client: str) -> Job:
+    job = _store(request).get(job_id, client=client)
     if job is None:
         raise HTTPException(404, f"no sweep job with id {job_id!r}")
     return job
@@ -105,14 +131,23 @@ def _model(subject_json: str, device_json: str) -> Any:
 
 # ---------------------------------------------------------------------------- sweeps
 
-@router.post("/sweeps", status_code=202, response_model=JobCreated, tags=["sweeps"],
-             summary="Submit a sweep of knee settings",
-             responses={202: {"description": "Queued; poll the job's URL."}, 422: {"description": (
-                 "Invalid input: the body names the field (loc) and the rule (msg).")}})
-def submit_sweep(request: Request, response: Response,
+@jobs_router.post("/sweeps", status_code=202, response_model=JobCreated, tags=["sweeps"],
+                  summary="Submit a sweep of knee settings",
+                  responses={202: {"description": "Queued; poll the job's URL."}, **BODY, **UNSAFE,
+                             429: {"model": ErrorBody, "description": (
+                                 "This client has as many sweeps queued or running as it may; retry after "
+                                 "the Retry-After seconds or cancel one."),
+                                 "headers": {"Retry-After": {"schema": {"type": "integer"},
+                                                             "description": "Seconds to wait."}}}})
+def submit_sweep(request: Request, response: Response, client: Client,
                  body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> JobCreated:
     """Queue a sweep: the locked-knee baseline, then one prediction per setting of the grid."""
-    job = _store(request).create(body.model_dump(mode="json"), total=body.total_predictions)
+    settings = request.app.state.settings
+    try:
+        job = _store(request).create(body.model_dump(mode="json"), total=body.total_predictions, client=client,
+                                     max_active=settings.max_active_jobs)
+    except QuotaExceeded as exc:
+        raise HTTPException(429, f"{exc}; wait, or cancel one", headers={"Retry-After": str(RETRY_AFTER_S)}) from None
     manager = request.app.state.manager
     if manager is not None:
         manager.notify()
@@ -122,85 +157,115 @@ def submit_sweep(request: Request, response: Response,
                       links=_links(job.id))
 
 
-@router.post("/sweeps/validate", response_model=ValidationReport, tags=["sweeps"],
-             summary="Check a sweep request without submitting it",
-             responses={422: {"description": "What is wrong, per field."}})
+@jobs_router.post("/sweeps/validate", response_model=ValidationReport, tags=["sweeps"],
+                  summary="Check a sweep request without submitting it", responses={**BODY, **UNSAFE})
 def validate_sweep(body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> ValidationReport:
     """The same checks as POST /v1/sweeps; nothing is queued."""
     labels = [p.label for p in expand_grid(body.grid)]
     return ValidationReport(settings=len(labels), predictions=len(labels) + 1, labels=labels)
 
 
-@router.get("/sweeps", response_model=JobList, tags=["sweeps"], summary="List sweep jobs, newest first")
-def list_sweeps(request: Request,
+@jobs_router.get("/sweeps", response_model=JobList, tags=["sweeps"],
+                 summary="List this client's sweep jobs, newest first")
+def list_sweeps(request: Request, client: Client,
                 status: Annotated[Literal["queued", "running", "done", "failed", "cancelled"] | None,
                                   Query(description="Only jobs with this status.")] = None,
                 limit: Annotated[int, Query(ge=1, le=200)] = 50,
-                offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
-    """A page of jobs without their requests and results."""
-    jobs, total = _store(request).list(status, limit, offset)
+                offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0) -> JobList:
+    """A page of the caller's jobs with their requests, without results."""
+    jobs, total = _store(request).list(status, limit, offset, client=client, with_request=True)
     return JobList(items=[JobSummary(**_summary_fields(j)) for j in jobs], total=total, limit=limit, offset=offset)
 
 
-@router.get("/sweeps/{job_id}", response_model=JobStatus, tags=["sweeps"], responses=NOT_FOUND,
-            summary="Status, progress and (when done) results of a sweep")
-def get_sweep(request: Request, job_id: JobId) -> JobStatus:
+def _status(job: Job) -> JobStatus:
+    return JobStatus(**_summary_fields(job),
+                     result=None if job.result is None else SweepResult.model_validate(job.result))
+
+
+@jobs_router.get("/sweeps/{job_id}", response_model=JobStatus, tags=["sweeps"], responses=NOT_FOUND,
+                 summary="Status, progress and (when done) results of a sweep")
+def get_sweep(request: Request, job_id: JobId, client: Client) -> JobStatus:
     """The job: status, progress {done, total}, the request, and the results once done."""
-    job = _job_or_404(request, job_id)
-    return JobStatus(**_summary_fields(job), request=job.request,
-                     result=None if job.result is None else SweepResult.model_validate(job.result))
+    return _status(_job_or_404(request, job_id, client))
 
 
-@router.post("/sweeps/{job_id}/cancel", status_code=202, response_model=JobStatus, tags=["sweeps"],
-             responses=NOT_FOUND, summary="Cancel a sweep")
-def cancel_sweep(request: Request, job_id: JobId) -> JobStatus:
+@jobs_router.post("/sweeps/{job_id}/cancel", status_code=202, response_model=JobStatus, tags=["sweeps"],
+                  responses={**NOT_FOUND, **UNSAFE}, summary="Cancel a sweep")
+def cancel_sweep(request: Request, job_id: JobId, client: Client) -> JobStatus:
     """A queued job is cancelled at once; a running one stops its solves and ends 'cancelled'."""
-    _job_or_404(request, job_id)
+    _job_or_404(request, job_id, client)
     job = _store(request).request_cancel(job_id)
-    assert job is not None
-    return JobStatus(**_summary_fields(job), request=job.request,
-                     result=None if job.result is None else SweepResult.model_validate(job.result))
+    if job is None:
+        raise HTTPException(404, f"no sweep job with id {job_id!r}")
+    return _status(job)
+
+
+@jobs_router.delete("/sweeps/{job_id}", status_code=204, tags=["sweeps"], summary="Delete a sweep and its results",
+                    responses={**NOT_FOUND, 403: UNSAFE[403],
+                               409: {"model": ErrorBody, "description": "The job is running: cancel it first."}})
+def delete_sweep(request: Request, job_id: JobId, client: Client) -> Response:
+    """Remove the job, its request and results, its figures and the predictions no other job uses."""
+    _job_or_404(request, job_id, client)
+    job = remove_job(_store(request), ResultStore(request.app.state.settings.cache_dir), _figures(request), job_id)
+    if job is None:
+        raise HTTPException(404, f"no sweep job with id {job_id!r}")
+    if job.status == "running":
+        raise HTTPException(409, f"sweep job {job_id} is running: cancel it first, then delete it")
+    return Response(status_code=204)
 
 
 # ---------------------------------------------------------------------------- results
 
-@router.get("/sweeps/{job_id}/figures", response_model=FigureSet, tags=["results"],
-            responses={**NOT_FOUND, **NOT_READY}, summary="Dashboard figures of a sweep (Plotly JSON)")
-def sweep_figures(request: Request, job_id: JobId) -> FigureSet:
+@jobs_router.get("/sweeps/{job_id}/figures", response_model=FigureSet, tags=["results"],
+                 responses={**NOT_FOUND, **NOT_READY}, summary="Dashboard figures of a sweep (Plotly JSON)")
+def sweep_figures(request: Request, job_id: JobId, client: Client) -> Response:
     """Measures against the swept parameter, change against locked knee, motor peak torque."""
-    from kafo_tuner.dashboard import figure_json, summary_figures
+    job = _job_or_404(request, job_id, client)
+    result = _result_or_409(job)
 
-    result = _result_or_409(_job_or_404(request, job_id))
-    return FigureSet(figures={k: figure_json(v) for k, v in summary_figures(result).items()})
+    def make() -> dict[str, Any]:
+        from kafo_tuner.dashboard import figure_json, summary_figures
+
+        return {k: figure_json(v) for k, v in summary_figures(result).items()}
+
+    key = FigureStore.job_key(job)
+    return JSONResponse({"figures": _figures(request).get_or_make(key, make)})
 
 
-@router.get("/sweeps/{job_id}/predictions/{label}/figures", response_model=FigureSet, tags=["results"],
-            responses={**NOT_FOUND, **NOT_READY, 410: {"model": ErrorBody}},
-            summary="Figures of one prediction (Plotly JSON)")
-def prediction_figures(request: Request, job_id: JobId, label: Label) -> FigureSet:
-    """Joint angles, ground reactions, knee torque against its limit, 3D stick-figure animation."""
-    from kafo_tuner.dashboard import figure_json
-    from kafo_tuner.dashboard import prediction_figures as build
+@jobs_router.get("/sweeps/{job_id}/predictions/{label}/figures", response_model=FigureSet, tags=["results"],
+                 responses={**NOT_FOUND, **NOT_READY, **GONE}, summary="Figures of one prediction (Plotly JSON)")
+def prediction_figures(request: Request, job_id: JobId, label: Label, client: Client) -> Response:
+    """Joint angles, ground reactions, knee torque against its limit, 3D stick-figure animation (drawn once)."""
+    result = _result_or_409(_job_or_404(request, job_id, client))
+    setting = _setting(result, label)
+    if setting.prediction_id is None or setting.status in ("invalid", "failed", "cancelled"):
+        raise HTTPException(409, f"setting {setting.label!r} has no prediction ({setting.status})")
 
-    result = _result_or_409(_job_or_404(request, job_id))
-    setting, pred = _prediction(request, result, label)
-    model = _model(result.subject.model_dump_json(), result.device.model_dump_json())
-    return FigureSet(figures={k: figure_json(v) for k, v in build(pred, model, setting.label).items()})
+    def make() -> dict[str, Any]:
+        from kafo_tuner.dashboard import figure_json
+        from kafo_tuner.dashboard import prediction_figures as build
+
+        _, pred = _prediction(request, result, label)
+        model = _model(result.subject.model_dump_json(), result.device.model_dump_json())
+        return {k: figure_json(v) for k, v in build(pred, model, setting.label).items()}
+
+    key = FigureStore.prediction_key(setting.prediction_id, setting.label)
+    return JSONResponse({"figures": _figures(request).get_or_make(key, make)})
 
 
 MEDIA = {"json": "application/json", "mot": "text/plain", "sto": "text/plain"}
 
 
-@router.get("/sweeps/{job_id}/predictions/{label}/files/{fmt}", tags=["results"],
-            responses={**NOT_FOUND, **NOT_READY, 410: {"model": ErrorBody},
+@jobs_router.get("/sweeps/{job_id}/predictions/{label}/files/{fmt}", tags=["results"],
+                 responses={**NOT_FOUND, **NOT_READY, **GONE,
                        200: {"content": {"application/json": {}, "text/plain": {}},
                              "description": "json: the whole prediction; mot: coordinates (OpenSim motion); "
                                             "sto: torques and ground reactions (OpenSim storage)."}},
             summary="A prediction's files: .mot, .sto or JSON")
-def prediction_file(request: Request, job_id: JobId, label: Label,
+def prediction_file(request: Request, job_id: JobId, label: Label, client: Client,
                     fmt: Annotated[Literal["json", "mot", "sto"], PathParam(description="File kind.")]) -> Response:
     """Download one prediction of the sweep."""
-    result = _result_or_409(_job_or_404(request, job_id))
+    result = _result_or_409(_job_or_404(request, job_id, client))
     setting, pred = _prediction(request, result, label)
     stem = "locked" if setting.index is None else f"setting_{setting.index}"
     headers = {"Content-Disposition": f'attachment; filename="{stem}.{fmt}"'}
@@ -215,7 +280,7 @@ def prediction_file(request: Request, job_id: JobId, label: Label,
 
 # ---------------------------------------------------------------------------- service
 
-@router.get("/health", response_model=Health, tags=["service"], summary="Service health")
+@router.get("/health", response_model=Health, tags=["service"], summary="Service health (no token needed)")
 def health(request: Request) -> Health:
     """Database reachable, prediction engine importable, where jobs run, job counts."""
     store = _store(request)
@@ -232,6 +297,10 @@ def health(request: Request) -> Health:
     return Health(status="ok" if ok else "degraded", version=__version__, database="ok" if db_ok else "unreachable",
                   engine_available=engine, runs_jobs=manager is not None, workers=settings.workers,
                   scheduler=settings.dask_scheduler, jobs=store.counts() if db_ok else {},
+                  auth="token" if settings.tokens else "open",
                   max_grid_settings=MAX_SETTINGS, patterns=available_patterns(), meshes=list(MESHES),
                   knee_defaults=KNEE_DEFAULTS)
 
+
+
+router.include_router(jobs_router)

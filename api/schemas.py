@@ -14,6 +14,26 @@ from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESH
                               Thresholds, planned_predictions, require_valid)
 
 JobStatusName = Literal["queued", "running", "done", "failed", "cancelled"]
+MAX_ITERATIONS = 5000  # per solve; the default is 1,500
+STRICT = ConfigDict(strict=True)  # request numbers are JSON numbers: no true/false, no "72"
+
+
+class SubjectInput(Subject):
+    """The patient (request side: strict numbers)."""
+
+    model_config = STRICT
+
+
+class DeviceInput(Device):
+    """Orthosis and crutches (request side: strict numbers)."""
+
+    model_config = STRICT
+
+
+class ThresholdsInput(Thresholds):
+    """When to warn (request side: strict numbers)."""
+
+    model_config = STRICT
 
 
 def _knee_error(params: dict[str, float]) -> str | None:
@@ -32,8 +52,36 @@ def _check_each_value(values: list[float] | None, field_name: str) -> list[float
     return values
 
 
+def _document_grid_rules(schema: dict[str, Any]) -> None:
+    """Put the per-list rules the validators apply into the JSON schema: non-empty, distinct, k_a in [0, 90],
+    t_c > 0. (Rules across values, such as a monotonic knee phase, are checked and reported as 422.)"""
+    bounds = {"k_a": {"minimum": 0, "maximum": 90}, "t_c": {"exclusiveMinimum": 0}}
+    for name, prop in (schema.get("properties") or {}).items():
+        for alt in prop.get("anyOf", ()):
+            if alt.get("type") == "array":
+                alt.update(minItems=1, uniqueItems=True)
+                alt.setdefault("items", {}).update(bounds.get(name, {}))
+
+
+GRID_TEXT: dict[str, Any] = {
+    "description": (f"Values to try per knee-trajectory parameter (Cartesian product, at most {MAX_SETTINGS} "
+                    f"settings). Omitted parameters keep their default: k_a {KNEE_DEFAULTS['k_a']:g} deg, "
+                    f"k_s {KNEE_DEFAULTS['k_s']:g}, k_w {KNEE_DEFAULTS['k_w']:g}, t_c {KNEE_DEFAULTS['t_c']:g} s. "
+                    "Every combination must keep the knee phase monotonic (one flexion peak). With `left`, one "
+                    "trajectory per leg."),
+    "examples": [{"k_a": [20, 30, 40, 50]}, {"k_a": [30, 40], "t_c": [0.6, 0.7]},
+                 {"k_a": [30, 40], "left": {"k_a": [20]}}]}
+
+
+def _grid_schema(schema: dict[str, Any]) -> None:
+    schema.update(GRID_TEXT)
+    _document_grid_rules(schema)
+
+
 class StrictLegGrid(LegGrid):
     """One leg's values, each checked on its own (k_a in [0, 90] deg, t_c > 0)."""
+
+    model_config = ConfigDict(strict=True, json_schema_extra=_document_grid_rules)
 
     @field_validator("k_a", "t_c")
     @classmethod
@@ -44,14 +92,8 @@ class StrictLegGrid(LegGrid):
 class StrictSweepGrid(SweepGrid):
     """A grid whose every setting must be a valid knee trajectory (the API refuses, not reports)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, json_schema_extra={
-        "description": (f"Values to try per knee-trajectory parameter (Cartesian product, at most {MAX_SETTINGS} "
-                        f"settings). Omitted parameters keep their default: k_a {KNEE_DEFAULTS['k_a']:g} deg, "
-                        f"k_s {KNEE_DEFAULTS['k_s']:g}, k_w {KNEE_DEFAULTS['k_w']:g}, t_c {KNEE_DEFAULTS['t_c']:g} s. "
-                        "Every combination must keep the knee phase monotonic (one flexion peak). With `left`, one "
-                        "trajectory per leg."),
-        "examples": [{"k_a": [20, 30, 40, 50]}, {"k_a": [30, 40], "t_c": [0.6, 0.7]},
-                     {"k_a": [30, 40], "left": {"k_a": [20]}}]})
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True,
+                              json_schema_extra=lambda schema: _grid_schema(schema))
 
     left: StrictLegGrid | None = Field(None, description="The left leg's values, when its trajectory differs from "
                                                          "the right leg's; the top-level lists are then the right "
@@ -71,14 +113,15 @@ class StrictSweepGrid(SweepGrid):
 class SweepRequest(BaseModel):
     """What to predict: the patient, the devices, the knee settings to try and the crutch pattern."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"examples": [{
         "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male", "hip_capacity": 0.8},
         "device": {"knee_motor_peak_torque_nm": 34.0},
         "grid": {"k_a": [20, 30, 40, 50]},
         "pattern": DEFAULT_PATTERN, "mesh": "default"}]})
 
-    subject: Subject
-    device: Device = Field(default_factory=Device, description="Orthosis and crutches; defaults for omitted fields.")
+    subject: SubjectInput
+    device: DeviceInput = Field(default_factory=DeviceInput,
+                                description="Orthosis and crutches; defaults for omitted fields.")
     grid: StrictSweepGrid
     pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
                          json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
@@ -98,10 +141,11 @@ class SweepRequest(BaseModel):
                                               "the next setting; the locked knee also on the mesh that halves this "
                                               "one, then back), keep the lowest objective and report the spread of "
                                               "the measures over the starts (about three times the work).")
-    max_iterations: int | None = Field(None, ge=1, le=100000, description=(
-        "Stop each solve after this many IPOPT iterations (default 1,500). A knee setting stopped unconverged is "
+    max_iterations: int | None = Field(None, ge=1, le=MAX_ITERATIONS, description=(
+        f"Stop each solve after this many IPOPT iterations (default 1,500, at most {MAX_ITERATIONS:,}). A knee setting stopped unconverged is "
         "solved once more from the locked knee (or its next neighbour), and both starts are reported."))
-    thresholds: Thresholds = Field(default_factory=Thresholds, description="When to warn (not part of the solve).")
+    thresholds: ThresholdsInput = Field(default_factory=ThresholdsInput,
+                                        description="When to warn (not part of the solve).")
 
     @field_validator("symmetric")
     @classmethod
@@ -161,10 +205,11 @@ class JobCreated(BaseModel):
 
 
 class JobSummary(BaseModel):
-    """A job without its request and results."""
+    """A job without its results."""
 
     id: str
     status: JobStatusName
+    request: dict[str, Any] = Field(..., description="The submitted sweep request (subject, device, grid, ...).")
     progress: Progress
     error: str | None = Field(None, description="Why the job failed or was cancelled.")
     attempts: int = Field(..., description="Times a service instance started it (more than 1 after a restart).")
@@ -187,7 +232,6 @@ class JobStatus(JobSummary):
         "request": {"subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}, "grid": {"k_a": [20, 30]}},
         "result": None}]})
 
-    request: dict[str, Any]
     result: SweepResult | None = Field(None, description="Present when status is 'done' (partial if cancelled).")
 
 
@@ -219,7 +263,7 @@ class Health(BaseModel):
     """Is the service able to take and run jobs."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [{
-        "status": "ok", "version": "0.1.0", "database": "ok", "engine_available": True, "runs_jobs": True,
+        "status": "ok", "version": "0.1.0", "auth": "token", "database": "ok", "engine_available": True, "runs_jobs": True,
         "workers": 2, "scheduler": None, "jobs": {"queued": 0, "running": 1, "done": 3, "failed": 0,
                                                    "cancelled": 0},
         "max_grid_settings": MAX_SETTINGS, "patterns": ["four_point_alternating"], "meshes": list(MESHES),
@@ -227,6 +271,7 @@ class Health(BaseModel):
 
     status: Literal["ok", "degraded"]
     version: str
+    auth: Literal["open", "token"] = Field(..., description="'token': every other /v1 route needs a bearer token.")
     database: Literal["ok", "unreachable"]
     engine_available: bool = Field(..., description="The prediction engine can be imported.")
     runs_jobs: bool = Field(..., description="False for an API-only instance (KAFO_WORKERS=0, no scheduler).")
@@ -243,6 +288,21 @@ class ErrorBody(BaseModel):
     """An error that is not a validation error."""
 
     detail: str
+
+
+class FieldError(BaseModel):
+    """One refused field: where (loc), the rule (msg), and a short excerpt of what was sent."""
+
+    loc: list[str | int]
+    msg: str
+    type: str
+    input: str | None = Field(None, description="The refused value, as JSON, cut to at most 80 characters.")
+
+
+class ValidationErrorBody(BaseModel):
+    """Why a request was refused, per field."""
+
+    detail: list[FieldError]
 
 
 def iso(dt: datetime | None) -> datetime | None:

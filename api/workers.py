@@ -4,7 +4,8 @@ One ``JobManager`` per service instance. Its job threads claim jobs (queued ones
 ones whose lease expired because their instance died), run ``kafo_tuner.sweep`` with a shared
 runner — ``PoolRunner`` (KAFO_WORKERS processes) or ``DaskRunner`` (KAFO_DASK_SCHEDULER) — and
 write progress and results back. A heartbeat thread renews the leases of the jobs in hand. On an
-orderly shutdown the jobs in hand are put back in the queue; after a crash their leases expire.
+orderly shutdown the jobs in hand are put back in the queue; after a crash their leases expire
+and the worker processes die with the service (``worker_death``).
 Every finished prediction is in the results cache, so a resumed job does not solve it again.
 """
 
@@ -20,11 +21,12 @@ from pathlib import Path
 from typing import Any
 
 from kafo_tuner.results_store import ResultStore
-from kafo_tuner.sweep import DaskRunner, PoolRunner, SweepEvent, sweep
+from kafo_tuner.sweep import DaskRunner, SweepEvent, sweep
 
 from .config import Settings
 from .jobs import Job, JobStore
 from .schemas import SweepRequest
+from .worker_death import BoundPoolRunner
 
 log = logging.getLogger("kafo_tuner.api.workers")
 
@@ -95,7 +97,7 @@ class JobManager:
                     if self.settings.dask_scheduler:
                         self._runner = DaskRunner(self.settings.dask_scheduler)
                     else:
-                        self._runner = PoolRunner(max(1, self.settings.workers))
+                        self._runner = BoundPoolRunner(max(1, self.settings.workers))
                     self._runner_error = None
                 except Exception as exc:
                     self._runner_error = f"{type(exc).__name__}: {exc}"

@@ -6,7 +6,9 @@ Bad input ends with a one-paragraph message and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 from typing import Callable, Sequence
 
 from pydantic import ValidationError
@@ -41,6 +43,26 @@ def tolerance_from_args(args: argparse.Namespace) -> float | None:
     if args.tol is not None and not 0 < args.tol <= 1e-2:
         raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
     return args.tol
+
+
+def writable_dir(path: str | os.PathLike[str], flag: str, create: bool = True) -> Path:
+    """``path`` as a directory that can be written (created if ``create``); ValueError naming ``flag``."""
+    p = Path(path).expanduser()
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {p}: exists and is not a directory")
+    ancestor = p
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{flag} {p}: {ancestor} is a file, not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {p}: {ancestor} is not writable")
+    if create:
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"{flag} {p}: cannot be created ({exc.strerror or exc})") from None
+    return p
 
 
 def subject_and_device(args: argparse.Namespace):
@@ -115,6 +137,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"kafo-tuner {args.command}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as err:  # a file that cannot be written or read while working: one line, no traceback
+        where = f" ({err.filename})" if err.filename else ""
+        print(f"kafo-tuner {args.command}: {err.strerror or err}{where}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"kafo-tuner {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -7,7 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
+from .cli import (EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args,
+                  writable_dir)
 from .ocp import MESH_SIZES
 from .prediction import Prediction
 
@@ -59,8 +60,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library -> ValueError -> exit 2
     skip_unregularised("compiled")  # a bad $KAFO_SKIP_UNREGULARISED -> ValueError -> exit 2
     tol = tolerance_from_args(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writable_dir(args.out, "--out")
 
     def progress(it: int, info: dict) -> None:
         if it % 10 == 0:

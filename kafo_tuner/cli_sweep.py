@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 from typing import TextIO
 
-from .cli import EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args
+from .cli import (EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args,
+                  writable_dir)
 from .sweep import MESHES, spread_text
 
 
@@ -118,10 +119,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.max_iter is not None and args.max_iter < 1:
         raise ValueError(f"--max-iter {args.max_iter}: must be at least 1")
     thresholds = Thresholds(clearance_min_m=args.min_clearance / 100.0)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    if args.cache_dir:
-        os.environ["KAFO_CACHE_DIR"] = str(Path(args.cache_dir).expanduser())  # references and workers too
+    cache_dir = writable_dir(args.cache_dir, "--cache-dir") if args.cache_dir else None
+    out = writable_dir(args.out, "--out")
+    if cache_dir is not None:
+        os.environ["KAFO_CACHE_DIR"] = str(cache_dir)  # references and workers too
     store = ResultStore()
     runner = make_runner(args.workers, args.scheduler)
     print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}"

@@ -19,6 +19,8 @@ from plotly.subplots import make_subplots
 from .sweep import BASELINE_LABEL, SettingResult, SweepResult
 
 RIGHT, LEFT, BASE = "#1f77b4", "#d62728", "#555555"
+# trunk and pelvis angles are not sides: colours of their own, so the right/left legend does not name them
+TRUNK_COLOURS = {"lumbar_extension": ("#9467bd", "#8c564b"), "pelvis_tilt": ("#17becf", "#bcbd22")}
 TEMPLATE = "plotly_white"
 _CM = 100.0
 
@@ -163,7 +165,7 @@ def joint_angles_figure(pred: Any, title: str = "") -> go.Figure:
         row, col = divmod(k, 2)
         if stem is None:
             cols = ["lumbar_extension", "lumbar_bending"] if "lumbar" in label else ["pelvis_tilt", "pelvis_list"]
-            series = [(c.replace("_", " "), c, c_) for c, c_ in zip(cols, (RIGHT, LEFT))]
+            series = [(c.replace("_", " "), c, c_) for c, c_ in zip(cols, TRUNK_COLOURS[cols[0]])]
         else:
             series = [("right", f"{stem}_r", RIGHT), ("left", f"{stem}_l", LEFT)]
         for name, coord, color in series:
@@ -171,7 +173,7 @@ def joint_angles_figure(pred: Any, title: str = "") -> go.Figure:
                 continue
             y = np.degrees(q[:, names.index(coord)])
             fig.add_trace(go.Scatter(x=x, y=y, mode="lines", name=name, line={"color": color},
-                                     legendgroup=name, showlegend=k == 0,
+                                     legendgroup=name, showlegend=k == 0 or stem is None,
                                      hovertemplate=f"{coord}: %{{y:.1f}} deg<extra></extra>"), row=row + 1, col=col + 1)
         fig.update_yaxes(title_text="deg", row=row + 1, col=col + 1)
     fig.update_xaxes(title_text="% cycle", row=4)

@@ -2,7 +2,55 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { job: null, timer: null, validateTimer: null, result: null };
+const state = { job: null, timer: null, validateTimer: null, result: null, auth: "open" };
+const TOKEN_KEY = "kafo-tuner-token";
+
+// ------------------------------------------------------------------ access: the bearer token, kept for the session
+function askToken(message) {
+  // resolves once the user has entered a token in the dialog
+  return new Promise((resolve) => {
+    const dlg = $("token-dialog");
+    $("token-message").textContent = message || "";
+    $("token-input").value = "";
+    const done = (ev) => {
+      ev.preventDefault();
+      const t = $("token-input").value.trim();
+      if (!t) return;
+      sessionStorage.setItem(TOKEN_KEY, t);
+      $("token-form").removeEventListener("submit", done);
+      dlg.close();
+      resolve(t);
+    };
+    $("token-form").addEventListener("submit", done);
+    if (!dlg.open) dlg.showModal();
+    $("token-input").focus();
+  });
+}
+
+async function api(path, opts = {}) {
+  // fetch with the session's token; a 401 asks for the token (again) and retries
+  for (let attempt = 0; attempt < 3; attempt++) {
+    const headers = { ...(opts.headers || {}) };
+    const token = sessionStorage.getItem(TOKEN_KEY);
+    if (token) headers.Authorization = `Bearer ${token}`;
+    const r = await fetch(path, { ...opts, headers });
+    if (r.status !== 401 || path === "/v1/health") return r;
+    sessionStorage.removeItem(TOKEN_KEY);
+    await askToken(token ? "That token was not accepted. Enter the token you were given for this service."
+                         : "This service needs the access token you were given. It is kept until you close this tab.");
+  }
+  return fetch(path, opts);
+}
+
+async function download(url, filename) {
+  // file links cannot carry the token: fetch the file, then hand it to the browser
+  const r = await api(url);
+  if (!r.ok) { $("job-error").textContent = `The download failed (${r.status}).`; return; }
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(await r.blob()); a.download = filename;
+  document.body.appendChild(a); a.click(); a.remove();
+  setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+}
 const PCT = (v) => (v === null || v === undefined ? "–" : `${v >= 0 ? "+" : ""}${v.toFixed(1)} %`);
 
 // ------------------------------------------------------------------ form -> request
@@ -89,7 +137,7 @@ async function validate() {
   $("ka_preview").textContent = body.grid.k_a.length ? `tries ${body.grid.k_a.map((v) => v + "°").join(", ")}` : "";
   if (Object.keys(errors).length) { showErrors(errors); $("summary-line").textContent = ""; return false; }
   try {
-    const r = await fetch("/v1/sweeps/validate", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
+    const r = await api("/v1/sweeps/validate", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
     const data = await r.json();
     if (r.status === 422) { showErrors(serverErrors(data.detail)); $("summary-line").textContent = ""; return false; }
     showErrors({});
@@ -107,7 +155,7 @@ async function submit(ev) {
   if (Object.keys(errors).length) { showErrors(errors); return; }
   $("submit").disabled = true;
   try {
-    const r = await fetch("/v1/sweeps", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
+    const r = await api("/v1/sweeps", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
     const data = await r.json();
     if (r.status === 422) { showErrors(serverErrors(data.detail)); return; }
     if (!r.ok) { showErrors({ form: data.detail || `The service answered ${r.status}.` }); return; }
@@ -117,24 +165,61 @@ async function submit(ev) {
   finally { $("submit").disabled = false; }
 }
 
-function follow(id) {
-  state.job = id; state.result = null;
+function follow(id, fill = false) {
+  state.job = id; state.result = null; state.fill = fill;
   history.replaceState(null, "", `/?job=${id}`);
   $("job").hidden = false; $("dashboard").hidden = true; $("job-error").textContent = "";
   $("cancel").hidden = false;
+  $("progress-box").scrollIntoView({ behavior: "smooth", block: "center" });
   clearTimeout(state.timer);
   poll();
+}
+
+// ------------------------------------------------------------------ a job's request -> the form
+function fillForm(req) {
+  const set = (id, v) => { if (v !== undefined && v !== null) $(id).value = String(v); };
+  const s = req.subject || {}, d = req.device || {}, g = req.grid || {};
+  set("mass_kg", s.mass_kg); set("height_m", s.height_m); set("sex", s.sex);
+  if (s.hip_capacity !== undefined) set("hip_capacity", Math.round(s.hip_capacity * 1000) / 10);
+  set("motor_limit", d.knee_motor_peak_torque_nm);
+  $("crutch_length").value = d.crutch_length_m === undefined || d.crutch_length_m === null ? "" : String(d.crutch_length_m);
+  const ka = (g.k_a || []).slice().sort((a, b) => a - b);
+  if (ka.length) {
+    set("ka_from", ka[0]); set("ka_to", ka[ka.length - 1]);
+    set("ka_step", ka.length > 1 ? Math.round((ka[1] - ka[0]) * 1000) / 1000 : 10);
+  }
+  for (const p of ["k_s", "k_w", "t_c"]) if (g[p]) set(p, g[p].join(", "));
+  if (req.pattern && [...$("pattern").options].some((o) => o.value === req.pattern)) set("pattern", req.pattern);
+  if (req.mesh) set("mesh", req.mesh);
+  showMeshHint();
+  scheduleValidate();
+}
+
+function describe(req) {
+  // one line: the subject and the settings of a request
+  const s = req.subject || {}, g = req.grid || {};
+  const parts = [`${s.mass_kg} kg, ${s.height_m} m, ${s.sex}`];
+  const names = { k_a: (v) => `${v}°`, t_c: (v) => `${v} s` };
+  for (const p of ["k_a", "k_s", "k_w", "t_c"]) {
+    if (!g[p]) continue;
+    const f = names[p] || ((v) => String(v));
+    parts.push(`${p} ${g[p].length > 3 ? `${f(g[p][0])}–${f(g[p][g[p].length - 1])} (${g[p].length} values)` : g[p].map(f).join(", ")}`);
+  }
+  if (g.left) parts.push("own left-leg settings");
+  parts.push(`${req.mesh || "default"} mesh`);
+  return parts.join(" · ");
 }
 
 async function poll() {
   const id = state.job;
   let job;
   try {
-    const r = await fetch(`/v1/sweeps/${id}`);
-    if (r.status === 404) { $("job-error").textContent = "This prediction is not known to the service."; return; }
+    const r = await api(`/v1/sweeps/${id}`);
+    if (r.status === 404) { $("job-error").textContent = "This prediction is not known to the service."; $("cancel").hidden = true; return; }
     job = await r.json();
   } catch (err) { state.timer = setTimeout(poll, 2000); return; }
   if (id !== state.job) return;
+  if (state.fill) { state.fill = false; fillForm(job.request || {}); }
   const p = job.progress;
   $("progress").max = Math.max(1, p.total); $("progress").value = p.done;
   const words = { queued: "waiting to start", running: "predicting", done: "done", failed: "failed", cancelled: "cancelled" };
@@ -145,13 +230,13 @@ async function poll() {
   $("cancel").hidden = true;
   if (job.status === "failed") $("job-error").textContent = `The prediction failed: ${job.error}`;
   if (job.status === "cancelled") $("job-error").textContent = "Cancelled." + (job.result ? " Results finished before that are shown." : "");
-  if (job.result) await showDashboard(id, job.result);
+  if (job.result) await showDashboard(id, job.result, job);
   loadRecent();
 }
 
 async function cancel() {
   if (!state.job) return;
-  await fetch(`/v1/sweeps/${state.job}/cancel`, { method: "POST" });
+  await api(`/v1/sweeps/${state.job}/cancel`, { method: "POST" });
 }
 
 // ------------------------------------------------------------------ dashboard
@@ -166,8 +251,17 @@ function esc(s) { const d = document.createElement("div"); d.textContent = Strin
 
 function fmt(v, digits, scale = 1) { return v === null || v === undefined ? "–" : (v * scale).toFixed(digits); }
 
-function renderRecommendation(res) {
+function renderRecommendation(res, job) {
   const rec = res.recommendation;
+  if (job && job.status === "cancelled") {
+    const p = job.progress;
+    $("recommendation").innerHTML = `<h2 id="rec-title">Cancelled: no recommendation</h2><p id="rec-reason">`
+      + `${esc(`The sweep was cancelled after ${p.done} of ${p.total} predictions, so the settings were not all compared. `
+      + "What finished before is shown below; submit the sweep again for a recommendation.")}</p>`;
+    $("recommendation").dataset.status = "cancelled";
+    return;
+  }
+  $("recommendation").dataset.status = "";
   const title = rec.label === null ? "No recommendation" : rec.label === "locked" ? "Recommended: keep the knee locked"
     : `Recommended setting: ${rec.label}`;
   $("recommendation").innerHTML = `<h2 id="rec-title">${esc(title)}</h2><p id="rec-reason">${esc(rec.reason)}</p>`
@@ -215,12 +309,12 @@ function renderStarts(res) {
     : "";
 }
 
-async function showDashboard(id, res) {
+async function showDashboard(id, res, job) {
   state.result = res;
   $("dashboard").hidden = false;
-  renderRecommendation(res); renderWarnings(res); renderTable(res); renderStarts(res);
+  renderRecommendation(res, job); renderWarnings(res); renderTable(res); renderStarts(res);
   try {
-    const r = await fetch(`/v1/sweeps/${id}/figures`);
+    const r = await api(`/v1/sweeps/${id}/figures`);
     if (r.ok) {
       const figs = (await r.json()).figures;
       await Promise.all(Object.entries(figs).map(([k, f]) => plot(`fig-${k}`, f)));
@@ -244,9 +338,11 @@ async function showSetting() {
   const label = $("setting-pick").value;
   if (!label || !state.job) return;
   const base = `/v1/sweeps/${state.job}/predictions/${label}`;
-  $("downloads").innerHTML = ` download: <a href="${base}/files/mot">.mot</a> · <a href="${base}/files/sto">.sto</a> · <a href="${base}/files/json">JSON</a>`;
+  const stem = label === "baseline" ? "locked" : `setting_${label}`;
+  $("downloads").innerHTML = ["mot", "sto", "json"].map((f) => `<a href="${base}/files/${f}" data-file="${stem}.${f}">`
+    + `${f === "json" ? "JSON" : "." + f}</a>`).join(" · ").replace(/^/, " download: ");
   try {
-    const r = await fetch(`${base}/figures`);
+    const r = await api(`${base}/figures`);
     const data = await r.json();
     if (!r.ok) { $("job-error").textContent = data.detail; return; }
     await Promise.all(Object.entries(data.figures).map(([k, f]) => plot(`fig-${k}`, f)));
@@ -257,16 +353,30 @@ async function showSetting() {
 // ------------------------------------------------------------------ recent jobs, defaults
 async function loadRecent() {
   try {
-    const r = await fetch("/v1/sweeps?limit=8");
+    const r = await api("/v1/sweeps?limit=8");
+    if (!r.ok) return;
     const data = await r.json();
     $("recent-list").innerHTML = data.items.map((j) => `<li><a href="/?job=${j.id}" data-job="${j.id}">`
-      + `${new Date(j.created_at).toLocaleString()}</a> — ${esc(j.status)} (${j.progress.done}/${j.progress.total})</li>`).join("") || "<li>none yet</li>";
+      + `${esc(describe(j.request || {}))}</a> <span class="hint-inline">— ${esc(j.status)} `
+      + `(${j.progress.done}/${j.progress.total}), ${esc(new Date(j.created_at).toLocaleString())}</span></li>`).join("")
+      || "<li>none yet</li>";
   } catch (err) { /* the list is a convenience */ }
 }
+
+const MESH_HINTS = {
+  default: "A sweep of four settings takes about 7 minutes.",
+  coarse: "A quick, less accurate preview.",
+  fine: "Every interval halved: closer to the exact answer; four settings take about 13 minutes.",
+  dense_support: "Left and right alike, finer while both feet and crutches are down, solved tightly from several starts; four settings take about 20 minutes.",
+  dense_support_fine: "Left and right alike, twice as fine as thorough, where a finer mesh changes no measure by more than 1 %; solved tightly from one start; four settings take about 11 minutes, 6 of them for the locked knee.",
+};
+
+function showMeshHint() { $("mesh-hint").textContent = MESH_HINTS[$("mesh").value] || ""; }
 
 async function loadDefaults() {
   try {
     const h = await (await fetch("/v1/health")).json();
+    state.auth = h.auth || "open";
     state.maxSettings = h.max_grid_settings;
     const sel = $("pattern"); sel.innerHTML = "";
     for (const p of h.patterns) {
@@ -283,12 +393,18 @@ document.addEventListener("DOMContentLoaded", async () => {
   $("sweep-form").addEventListener("change", scheduleValidate);
   $("cancel").addEventListener("click", cancel);
   $("setting-pick").addEventListener("change", showSetting);
+  $("mesh").addEventListener("change", showMeshHint);
+  $("downloads").addEventListener("click", (ev) => {
+    const a = ev.target.closest("a[data-file]"); if (!a) return; ev.preventDefault(); download(a.getAttribute("href"), a.dataset.file);
+  });
   $("recent-list").addEventListener("click", (ev) => {
-    const a = ev.target.closest("a[data-job]"); if (!a) return; ev.preventDefault(); follow(a.dataset.job);
+    const a = ev.target.closest("a[data-job]"); if (!a) return; ev.preventDefault(); follow(a.dataset.job, true);
   });
   await loadDefaults();
+  showMeshHint();
+  if (state.auth === "token" && !sessionStorage.getItem(TOKEN_KEY)) await askToken("This service needs the access token you were given. It is kept until you close this tab.");
   validate();
   loadRecent();
   const job = new URLSearchParams(location.search).get("job");
-  if (job) follow(job);
+  if (job) follow(job, true);
 });

@@ -1,0 +1,97 @@
+"""Dashboard figures computed once and kept beside the results cache (``<cache>/figures``).
+
+A figure set is keyed by what it is drawn from (a prediction id and its label, or a job id) and
+by a digest of ``kafo_tuner/dashboard.py``, so a new drawing code draws again. Concurrent requests
+for one key wait for the first to finish instead of each computing it.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import os
+import tempfile
+import threading
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Callable
+
+Figures = dict[str, dict[str, Any]]
+
+
+@lru_cache(maxsize=1)
+def _drawing_version() -> str:
+    from kafo_tuner import dashboard
+
+    return hashlib.sha256(Path(dashboard.__file__).read_bytes()).hexdigest()[:12]
+
+
+class FigureStore:
+    """Figure sets as gzip JSON files, computed at most once per key."""
+
+    def __init__(self, cache_dir: str | os.PathLike[str]) -> None:
+        self.root = Path(cache_dir).expanduser() / "figures"
+        self._locks: dict[str, threading.Lock] = {}
+        self._guard = threading.Lock()
+
+    @staticmethod
+    def prediction_key(prediction_id: str, label: str) -> str:
+        """Key of one prediction's figures (the label is in their titles)."""
+        return f"p/{prediction_id[:2]}/{prediction_id}-{hashlib.sha256(label.encode()).hexdigest()[:8]}"
+
+    @staticmethod
+    def job_key(job: Any) -> str:
+        """Key of a finished sweep's overview figures (a ``jobs.Job``)."""
+        stamp = f"{job.id}/{job.status}/{job.finished_at}"
+        return f"j/{job.id}-{hashlib.sha256(stamp.encode()).hexdigest()[:8]}"
+
+    def _path(self, key: str) -> Path:
+        return self.root / f"{key}-{_drawing_version()}.json.gz"
+
+    def _read(self, path: Path) -> Figures | None:
+        try:
+            with gzip.open(path, "rt", encoding="utf-8") as fh:
+                return json.load(fh)
+        except (OSError, EOFError, json.JSONDecodeError):
+            return None
+
+    def _write(self, path: Path, figures: Figures) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".fig-", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=5) as gz:
+                gz.write(json.dumps(figures, separators=(",", ":")).encode("utf-8"))
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def get_or_make(self, key: str, make: Callable[[], Figures]) -> Figures:
+        """The stored figures of ``key``, made (once, whoever asks meanwhile) if absent."""
+        path = self._path(key)
+        found = self._read(path)
+        if found is not None:
+            return found
+        with self._guard:
+            lock = self._locks.setdefault(key, threading.Lock())
+        with lock:
+            found = self._read(path)
+            if found is None:
+                found = make()
+                self._write(path, found)
+        with self._guard:
+            self._locks.pop(key, None)
+        return found
+
+    def discard_job(self, job_id: str) -> None:
+        """Remove a sweep's overview figures."""
+        folder = self.root / "j"
+        for old in folder.glob(f"{job_id}-*.json.gz") if folder.is_dir() else ():
+            old.unlink(missing_ok=True)
+
+    def discard_prediction(self, prediction_id: str) -> None:
+        """Remove a prediction's figures (every label and drawing version)."""
+        folder = self.root / "p" / prediction_id[:2]
+        for old in folder.glob(f"{prediction_id}-*.json.gz") if folder.is_dir() else ():
+            old.unlink(missing_ok=True)
