@@ -86,19 +86,32 @@ def check_database_url(url: str) -> None:
 
     try:
         parsed = make_url(url)
-        parsed.get_dialect()
     except ArgumentError:
         raise ValueError(f"--database-url {url!r}: not a database URL (e.g. sqlite:////var/lib/kafo/jobs.db)") \
             from None
+    try:
+        parsed.get_dialect()
     except NoSuchModuleError:
-        raise ValueError(f"--database-url {url!r}: no database driver {parsed.drivername!r} is installed") from None
+        raise ValueError(f"--database-url {_shown(url)!r}: no database driver {parsed.drivername!r} is installed") from None
     except ImportError as exc:
-        raise ValueError(f"--database-url {url!r}: the driver cannot be imported ({exc})") from None
+        raise ValueError(f"--database-url {_shown(url)!r}: the driver cannot be imported ({exc})") from None
     if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
         path = Path(parsed.database).expanduser()
         if path.is_dir():
-            raise ValueError(f"--database-url {url!r}: {path} is a directory")
-        writable_dir(path.parent, "--database-url", create=False)
+            raise ValueError(f"--database-url {_shown(url)!r}: {path} is a directory")
+        ancestor = path.parent
+        while not ancestor.exists():
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise ValueError(f"--database-url {_shown(url)!r}: {ancestor} is a file, not a directory")
+        writable_dir(path.parent, f"--database-url {_shown(url)!r}: folder", create=False)
+
+
+def _shown(url: str) -> str:
+    """The URL with any password masked."""
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
 
 
 def _open_store(url: str) -> None:
@@ -111,7 +124,7 @@ def _open_store(url: str) -> None:
         JobStore(url).engine.dispose()
     except (SQLAlchemyError, OSError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ValueError(f"--database-url {url!r}: cannot be opened ({first})") from None
+        raise ValueError(f"--database-url {_shown(url)!r}: cannot be opened ({first})") from None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -160,7 +173,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     access = (f"token required ({len(settings.tokens)} client(s))" if settings.tokens
               else "OPEN: no token, any program on this machine can use it (loopback only)")
     print(f"kafo-tuner serve: http://{args.host}:{args.port}/ (API docs at /docs); access {access}; "
-          f"hosts {', '.join(settings.allowed_hosts)}; jobs in {settings.database_url}; "
+          f"hosts {', '.join(settings.allowed_hosts)}; jobs in {_shown(settings.database_url)}; "
           f"results cache {settings.cache_dir}; "
           + (f"Dask scheduler {settings.dask_scheduler}" if settings.dask_scheduler
              else f"{settings.workers} worker process(es)" if settings.workers else "API only (no workers)"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -61,6 +62,29 @@ def test_a_missing_hsl_library_exits_2_before_solving(tmp_path, capsys, monkeypa
         err = capsys.readouterr().err
         assert rc == 2 and "KAFO_LINEAR_SOLVER=ma97 needs the HSL library" in err and "Traceback" not in err
         assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command", [["sweep", *SUBJECT, "--ka", "30"], ["predict", *SUBJECT, "--ka", "30"]])
+@pytest.mark.parametrize("where, words", [("file", "exists and is not a directory"),
+                                          ("under_file", "is a file, not a directory"),
+                                          ("cache_file", "--cache-dir"),
+                                          ("unwritable", "is not writable")])
+def test_bad_directories_exit_2_before_any_work(tmp_path, capsys, command, where, words):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    out = {"file": a_file, "under_file": a_file / "out", "unwritable": locked / "out"}.get(where, tmp_path / "out")
+    extra = ["--cache-dir", str(a_file)] if where == "cache_file" else []
+    if where == "cache_file" and command[0] == "predict":
+        pytest.skip("predict has no --cache-dir")
+    if where == "unwritable" and os.geteuid() == 0:
+        pytest.skip("root may write anywhere")
+    rc = main([*command, *extra, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
 
 
 def test_console_script_reports_bad_input(tmp_path):

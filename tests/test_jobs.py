@@ -123,3 +123,55 @@ def test_jobs_survive_a_new_store_on_the_same_database(tmp_path):
     second = JobStore(url)
     assert second.get(job.id).request == {"grid": {"k_a": [20]}}
     second.engine.dispose()
+
+
+def test_jobs_belong_to_their_client(store):
+    a = store.create({"n": 1}, total=1, client="ward-3")
+    b = store.create({"n": 2}, total=1, client="gait-lab")
+    assert store.get(a.id, client="ward-3").client == "ward-3"
+    assert store.get(a.id, client="gait-lab") is None
+    jobs, total = store.list(client="gait-lab", with_request=True)
+    assert [j.id for j in jobs] == [b.id] and total == 1 and jobs[0].request == {"n": 2}
+    assert store.counts(client="ward-3")["queued"] == 1
+
+
+def test_concurrent_submissions_cannot_pass_the_quota(store):
+    """Twenty threads submit at once for one client with room for 5: exactly 5 are queued."""
+    from api.jobs import QuotaExceeded
+
+    accepted, refused = [], []
+    barrier = threading.Barrier(20)
+
+    def submit() -> None:
+        barrier.wait()
+        try:
+            accepted.append(store.create({}, total=1, client="c", max_active=5).id)
+        except QuotaExceeded:
+            refused.append(1)
+
+    threads = [threading.Thread(target=submit) for _ in range(20)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(accepted) == 5 and len(refused) == 15
+    assert store.counts(client="c")["queued"] == 5
+
+
+def test_an_old_database_gets_the_client_column(tmp_path):
+    """A job table made before jobs had owners is upgraded in place; its jobs belong to 'default'."""
+    import sqlite3
+
+    db = tmp_path / "old.db"
+    con = sqlite3.connect(db)
+    con.execute("CREATE TABLE kafo_jobs (id VARCHAR(36) PRIMARY KEY, status VARCHAR(16), request_json TEXT, "
+                "result_json TEXT, error TEXT, progress_done INTEGER, progress_total INTEGER, current VARCHAR(200), "
+                "cancel_requested BOOLEAN, attempts INTEGER, owner VARCHAR(64), lease_until DATETIME, "
+                "created_at DATETIME, started_at DATETIME, finished_at DATETIME, updated_at DATETIME)")
+    con.execute("INSERT INTO kafo_jobs VALUES ('j1', 'done', '{}', NULL, NULL, 1, 1, NULL, 0, 1, NULL, NULL, "
+                "'2026-01-01 00:00:00', NULL, '2026-01-01 00:01:00', '2026-01-01 00:01:00')")
+    con.commit()
+    con.close()
+    store = JobStore(f"sqlite:///{db}")
+    assert store.get("j1", client="default").status == "done"
+    store.engine.dispose()
