@@ -7,6 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
+from kafo_tuner.formulation import Formulation
+from kafo_tuner.observed import ObservedGait
 from kafo_tuner.knee import KneeTrajectory
 from kafo_tuner.patterns import available_patterns
 from kafo_tuner.subject import Device, Subject
@@ -146,6 +148,12 @@ class SweepRequest(BaseModel):
         "solved once more from the locked knee (or its next neighbour), and both starts are reported."))
     thresholds: ThresholdsInput = Field(default_factory=ThresholdsInput,
                                         description="When to warn (not part of the solve).")
+    observed: ObservedGait | None = Field(None, description=(
+        "What the clinic measured of the patient's own locked-knee walk with crutches (any subset): the reference "
+        "cycle is shaped to it and the timing bounds are centred on it. Omitted: the study's measured walk for the "
+        "study's subjects, else a typical SCI crutch gait."))
+    formulation: Formulation | None = Field(None, description=(
+        "Cost terms and weights, cost mode and timing tolerance; omitted: the study's (integral cost, +-20 %)."))
 
     @field_validator("symmetric")
     @classmethod

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from .cli_gait import add_gait_args, formulation_from_args, observed_from_args
 from .cli import (EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args,
                   writable_dir)
 from .ocp import MESH_SIZES
@@ -33,6 +34,7 @@ def register(sub) -> None:
                         "after a trapezoidal stage)")
     _add_solution_args(p)
     p.add_argument("--out", default="results", help="output directory")
+    add_gait_args(p)
     p.set_defaults(func=cmd_predict)
 
 
@@ -60,6 +62,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library -> ValueError -> exit 2
     skip_unregularised("compiled")  # a bad $KAFO_SKIP_UNREGULARISED -> ValueError -> exit 2
     tol = tolerance_from_args(args)
+    observed, formulation = observed_from_args(args), formulation_from_args(args)
     out = writable_dir(args.out, "--out")
 
     def progress(it: int, info: dict) -> None:
@@ -73,7 +76,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
         f"({args.collocation}) ...")
     pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log,
                    collocation=args.collocation, symmetric=args.symmetric,
-                   ipopt_options=None if tol is None else tolerance_options(tol))
+                   ipopt_options=None if tol is None else tolerance_options(tol), observed=observed,
+                   formulation=formulation)
     stem = "locked" if knee is None else f"ka{knee.k_a:g}"
     pred.write_mot(out / f"{stem}_kinematics.mot")
     pred.write_sto(out / f"{stem}_ground_reactions.sto")

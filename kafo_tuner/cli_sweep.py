@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from .cli_gait import add_gait_args, formulation_from_args, observed_from_args
 from .cli import (EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args,
                   writable_dir)
 from .sweep import MESHES, spread_text
@@ -50,6 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stop each solve after N IPOPT iterations (default 1500); a setting stopped unconverged "
                         "is solved once more from the locked knee or its next neighbour")
     p.add_argument("--out", required=True, help="output directory (created)")
+    add_gait_args(p)
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on this Dask scheduler, one task each")
     p.add_argument("--cache-dir", default=None, help="results cache (default KAFO_CACHE_DIR or ~/.cache/kafo-tuner)")
@@ -111,6 +113,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.symmetric and grid.per_leg:
         raise ValueError("--symmetric takes one knee trajectory for both legs: drop the --left-* options")
     tolerance = tolerance_from_args(args)
+    observed, formulation = observed_from_args(args), formulation_from_args(args)
     load_pattern(args.pattern)  # ValueError listing the known patterns
     linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library: exit 2 before any solve
     skip_unregularised("compiled")  # and a bad $KAFO_SKIP_UNREGULARISED
@@ -133,7 +136,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
                        runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric,
-                       tolerance=tolerance, restarts=args.restarts, max_iterations=args.max_iter)
+                       tolerance=tolerance, restarts=args.restarts, max_iterations=args.max_iter,
+                       observed=observed, formulation=formulation)
     finally:
         if hasattr(runner, "close"):
             runner.close()

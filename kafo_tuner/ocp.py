@@ -33,7 +33,7 @@ from .mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_na
 from .model import CrutchModel, point_wrench
 from .patterns import CONTACTS, CrutchPattern
 
-FORMULATION_VERSION = "3"  # bump whenever the problem changes: stored references and cached results depend on it
+FORMULATION_VERSION = "4"  # bump whenever the problem changes: stored references and cached results depend on it
 
 KNEES = ("knee_angle_r", "knee_angle_l")
 HIP_FLEXION = ("hip_flexion_r", "hip_flexion_l")
@@ -44,6 +44,9 @@ COST_TERMS = ("angular_momentum", "lumbar_power", "joint_power", "knee_torque",
               "jerk", "torque_change", "track_torques", "track_upper_limbs", "track_all")
 DEFAULT_COST = {"lumbar_power": 1.0, "angular_momentum": 1.0, "knee_torque": 1.0,
                 "jerk": 0.01, "torque_change": 0.01}
+# how the cost integral is normalised: "integral" (the study's Eq. 2), "per_distance" (integral / stride),
+# "mean" (integral / the free cycle duration); each also divided by a constant so the objective is order one
+COST_MODES = ("integral", "per_distance", "mean")
 
 
 @dataclass(frozen=True)
@@ -270,7 +273,7 @@ class Bounds:
 
 
 def default_bounds(model: CrutchModel, motor_limit_nm: float,
-                   hip_limits_nm: Mapping[str, float] | None = None) -> Bounds:
+                   hip_limits_nm: Mapping[str, float | Sequence[float]] | None = None) -> Bounds:
     """Joint ranges (degrees converted to radians), the knee motor limit and optional hip bounds."""
     deg = np.pi / 180
     rng = {
@@ -293,9 +296,9 @@ def default_bounds(model: CrutchModel, motor_limit_nm: float,
     for k in KNEES:
         i = names.index(k)
         tau_lo[i], tau_hi[i] = -motor_limit_nm, motor_limit_nm
-    for name, lim in (hip_limits_nm or {}).items():
+    for name, lim in (hip_limits_nm or {}).items():  # [lower, upper], or a magnitude for both directions
         i = names.index(name)
-        tau_lo[i], tau_hi[i] = -lim, lim
+        tau_lo[i], tau_hi[i] = (lim[0], lim[1]) if isinstance(lim, (list, tuple)) else (-lim, lim)
     return Bounds(lo, hi, tau_lo, tau_hi)
 
 
@@ -477,6 +480,8 @@ class ProblemSpec:
     track_weights: np.ndarray | None = None  # (31,) for track_all
     collocation: str = "trapezoidal"      # or "hermite_simpson", "constant_rates"
     symmetric: bool = False               # solve the first half cycle only; the second is its mirror (mirror.py)
+    cost_mode: str = "integral"           # one of COST_MODES
+    cycle_bounds_s: tuple[float, float] | None = None  # whole-cycle duration bounds (None: the segments' alone)
 
 
 class CrutchOCP:
@@ -486,6 +491,8 @@ class CrutchOCP:
         unknown = set(spec.cost) - set(COST_TERMS)
         if unknown:
             raise ValueError(f"unknown cost terms {sorted(unknown)}; known: {', '.join(COST_TERMS)}")
+        if spec.cost_mode not in COST_MODES:
+            raise ValueError(f"unknown cost mode {spec.cost_mode!r}; choose one of {', '.join(COST_MODES)}")
         if spec.collocation not in COLLOCATION:
             raise ValueError(f"unknown collocation {spec.collocation!r}; choose one of {', '.join(COLLOCATION)}")
         self.model = model
@@ -648,6 +655,8 @@ class CrutchOCP:
         cycle_s = 2 * T if self.spec.symmetric else T
         add(stride / cycle_s, (1 - b.speed_tolerance) * self.spec.speed_ref_m_s,
             (1 + b.speed_tolerance) * self.spec.speed_ref_m_s, "speed")
+        if self.spec.cycle_bounds_s is not None:
+            add(cycle_s, self.spec.cycle_bounds_s[0], self.spec.cycle_bounds_s[1], "cycle duration")
 
         self.g = ca.vertcat(*g)
         assert self.row_blocks[-1].stop == self.g.shape[0]
@@ -762,8 +771,21 @@ class CrutchOCP:
         self.p_weight = ca.MX.sym("weights", len(parts))
         self.p_scale = ca.MX.sym("term_scales", len(parts))
         self.term_scales = {t: 1.0 for t in parts}
-        f = sum((self.p_weight[i] * parts[t] / self.p_scale[i] for i, t in enumerate(parts)), ca.MX(0)) / self.T
+        f = sum((self.p_weight[i] * parts[t] / self.p_scale[i] for i, t in enumerate(parts)), ca.MX(0)) / self.normaliser
         return f, parts
+
+    @property
+    def normaliser(self) -> ca.MX:
+        """What the cost integral is divided by (``cost_mode``): a constant, the stride, or the free duration.
+
+        The constants are the reference's span duration and stride, so all modes agree at the reference and
+        the objective there is the weighted sum of term ratios (order one)."""
+        span_ref = self.spec.stride_ref_m / self.spec.speed_ref_m_s * (0.5 if self.spec.symmetric else 1.0)
+        if self.spec.cost_mode == "integral":
+            return ca.MX(span_ref)
+        if self.spec.cost_mode == "per_distance":
+            return span_ref * self.stride / self.spec.stride_ref_m
+        return self.T
 
     def _term(self, term: str, at: Mapping[str, ca.MX]) -> tuple[ca.MX, float]:
         """One cost term's integrand (1 x points) at a set of collocation points, and its normalising scale."""
@@ -814,7 +836,7 @@ class CrutchOCP:
         m = self.model
         segs = tuple((seg.n, tuple(sorted(seg.stance.items())), seg.knee_side) for seg in self.spec.mesh.segments)
         return repr((m.subject.model_dump_json(), m.device.model_dump_json(), segs, self.term_names,
-                     self.spec.collocation, self.spec.symmetric,
+                     self.spec.collocation, self.spec.symmetric, self.spec.cost_mode, self.spec.cycle_bounds_s is None,
                      None if self.spec.track_weights is None else tuple(np.round(self.spec.track_weights, 12))))
 
     def term_values(self, x: np.ndarray) -> dict[str, float]:
@@ -822,6 +844,14 @@ class CrutchOCP:
         fn = ca.Function("cost_terms", [self.x, self.p], [ca.vertcat(*[v / self.T for v in self.cost_parts.values()])])
         vals = np.array(fn(x, self.p_value())).ravel()
         return dict(zip(self.cost_parts, vals))
+
+    def term_contributions(self, x: np.ndarray) -> dict[str, float]:
+        """Each cost term's part of the objective at a scaled decision vector (weighted, scaled, normalised:
+        they add up to the objective)."""
+        parts = [self.p_weight[i] * self.cost_parts[t] / self.p_scale[i] / self.normaliser
+                 for i, t in enumerate(self.term_names)]
+        fn = ca.Function("cost_contributions", [self.x, self.p], [ca.vertcat(*parts)])
+        return dict(zip(self.term_names, np.array(fn(x, self.p_value())).ravel().tolist()))
 
     def _mirror_maps(self) -> dict[str, np.ndarray]:
         """Per variable block, the matrix that mirrors one node's values left to right (mirror.py)."""

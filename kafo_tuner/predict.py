@@ -16,7 +16,7 @@ import pinocchio as pin
 from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
 from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
-from .ocp import (DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
+from .ocp import (Bounds, DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
                   build_mesh, coarser_mesh, default_bounds, hermite_midpoints, rates_from_states)
 from .patterns import CONTACTS, load_pattern
 from .check import (CHECK_LIMITS, _knee_targets, _point_errors, between_node_errors,  # noqa: F401
@@ -26,7 +26,10 @@ from .reference import ReferenceCycle, get_reference, resample
 from .refine import halved_bound_multipliers, halved_constraint_multipliers
 from .solve import DEFAULT_TOLERANCE, INFEASIBLE_STATUSES, ProgressFn, solve_ocp, tolerance_options
 from .subject import Device, Subject
-from .template import gait_targets
+from .active_bounds import active_bounds, bound_limited
+from .formulation import DEFAULT_FORMULATION, Formulation
+from .observed import ObservedGait, default_observed
+from .template import GaitTargets, gait_targets
 
 # the independent check (CHECK_LIMITS, independent_check, ...) lives in check.py
 
@@ -51,9 +54,51 @@ def _nodes_for(model: CrutchModel) -> NodeFunctions:
     return _NODE_CACHE[key]
 
 
-def hip_limits(reference: ReferenceCycle, hip_capacity: float) -> dict[str, float]:
-    """Hip torque bound per hip coordinate: the reference's peak divided by the capacity fraction (N m)."""
-    return {h: reference.hip_peak_torques_nm[h] / hip_capacity for h in HIPS}
+# A hip direction the reference barely used (a rotation torque that never changed sign) keeps at least this
+# fraction of the other direction's bound: the patient has hip muscles both ways, the reference walk just did
+# not call on one of them
+HIP_DIRECTION_FLOOR = 0.5
+
+
+def hip_limits(reference: ReferenceCycle, hip_capacity: float, symmetric: bool = True) -> dict[str, list[float]]:
+    """Hip torque bounds per hip coordinate and direction, [lower, upper] N m: the reference's peak in each
+    direction divided by the capacity fraction. ``symmetric``: left and right alike (the larger of the two),
+    as for a patient whose observed walk is not markedly asymmetric."""
+    peaks = {h: [abs(v) for v in reference.hip_peak_torques_nm[h]] for h in HIPS}
+    if symmetric:
+        for h in HIPS:
+            if h.endswith("_r"):
+                other = h[:-1] + "l"
+                both = [max(a, b) for a, b in zip(peaks[h], peaks[other])]
+                peaks[h] = peaks[other] = both
+    out = {}
+    for h, (neg, pos) in peaks.items():
+        floor = HIP_DIRECTION_FLOOR * max(neg, pos)
+        out[h] = [-max(neg, floor) / hip_capacity, max(pos, floor) / hip_capacity]
+    return out
+
+
+def phase_tolerance(timing_tolerance: float) -> float:
+    """Each phase's duration bound about its share of the observed cycle: the cycle's own freedom and as much
+    again for the relative phase durations (at most 60 %)."""
+    return min(2.0 * timing_tolerance, 0.6)
+
+
+def timing_bounds(bounds: Bounds, targets: GaitTargets, tolerance: float) -> Bounds:
+    """Stride and mean speed free within the observed walk's values +- ``tolerance``."""
+    return replace(bounds, speed_tolerance=tolerance,
+                   stride_bounds_m=((1 - tolerance) * targets.stride_m, (1 + tolerance) * targets.stride_m))
+
+
+def cycle_bounds(targets: GaitTargets, tolerance: float) -> tuple[float, float]:
+    """Cycle duration free within the observed walk's +- ``tolerance``, s."""
+    return (1 - tolerance) * targets.cycle_s, (1 + tolerance) * targets.cycle_s
+
+
+def observed_is_asymmetric(observed: ObservedGait | None, threshold: float = 0.25) -> bool:
+    """Right and left hip ROM differ by more than ``threshold`` of their mean in the observed walk."""
+    rom = None if observed is None else observed.hip_flexion_rom_deg
+    return rom is not None and abs(rom.right - rom.left) > threshold * 0.5 * (rom.right + rom.left)
 
 
 def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = None,
@@ -61,8 +106,14 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             progress: ProgressFn | None = None, cost: Mapping[str, float] | None = None,
             reference: ReferenceCycle | None = None, log: Callable[[str], None] = lambda s: None,
             ipopt_options: dict | None = None, collocation: str = "trapezoidal",
-            symmetric: bool = False, via_mesh: str | None = None) -> Prediction:
+            symmetric: bool = False, via_mesh: str | None = None, observed: ObservedGait | None = None,
+            formulation: Formulation | None = None) -> Prediction:
     """Predict one gait cycle; ``knee=None`` is the locked knee. Never raises for a solver failure.
+
+    ``observed`` is what is known of the patient's own locked-knee walk: the reference cycle is shaped to it and
+    the timing bounds are centred on it (default: ``observed.default_observed``, the study's measured walk for
+    the study's SCI subject, else the pattern's typical gait). ``formulation`` chooses the cost and the timing
+    freedom (default: the study's, ``formulation.Formulation``); ``cost`` overrides its weights.
 
     ``knee`` is one ``KneeTrajectory`` for both legs or a ``PerLegKnee`` (a trajectory per leg).
 
@@ -90,7 +141,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         # against 0.011062) in one that halving moves by 1.2 % (README, Known limitations (4))
         log(f"predict: first on the {via_mesh} mesh, then back on the {mesh} mesh from that solution")
         warm_start = predict(subject, device, knee, pattern, warm_start, via_mesh, progress, cost, reference, log,
-                             ipopt_options, collocation, symmetric)
+                             ipopt_options, collocation, symmetric, observed=observed, formulation=formulation)
         staged = warm_start
     coarser = coarser_mesh(mesh)
     if warm_start is None and coarser is not None:
@@ -100,7 +151,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         start_mesh = coarser if is_locked_setting(knee) else mesh
         log(f"predict: {mesh} mesh, first the locked knee on the {start_mesh} mesh to start from")
         warm_start = predict(subject, device, None, pattern, None, start_mesh, progress, cost, reference, log,
-                             ipopt_options, collocation, symmetric)
+                             ipopt_options, collocation, symmetric, observed=observed, formulation=formulation)
         staged = warm_start
     loose_options = _without_tolerance(ipopt_options)
     if warm_start is None and loose_options != (ipopt_options or {}):
@@ -108,28 +159,33 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         # knee, dense_support, symmetric); to the default 1e-4 first and on from there, 209 + 80
         log("predict: tight tolerance, stage 1: the default tolerance from the reference")
         warm_start = predict(subject, device, knee, pattern, None, mesh, progress, cost, reference, log,
-                             loose_options, collocation, symmetric)
+                             loose_options, collocation, symmetric, observed=observed, formulation=formulation)
         staged = warm_start
     if collocation == "constant_rates" and (warm_start is None or warm_start.extra.get("collocation") != collocation):
         # the midpoint contact constraints from a start of nodes only made IPOPT diverge (locked knee from the
         # reference, default mesh); from a trapezoidal solution of the same problem it converges
         log("predict: constant rates, stage 1: a trapezoidal solution to start from")
         warm_start = predict(subject, device, knee, pattern, warm_start, mesh, progress, cost, reference, log,
-                             ipopt_options, "trapezoidal", symmetric)
+                             ipopt_options, "trapezoidal", symmetric, observed=observed, formulation=formulation)
         staged = warm_start  # the trapezoidal solve already counts any stage before it
     pat = load_pattern(pattern)
     model = build_model(subject, device)
     nodes = _nodes_for(model)
-    ref = reference or get_reference(model, pat, log=log, nodes=nodes)
-    targets = gait_targets(model, pat)
+    observed = observed if observed is not None else default_observed(subject)
+    form = formulation or DEFAULT_FORMULATION
+    ref = reference or get_reference(model, pat, log=log, nodes=nodes, observed=observed)
+    targets = gait_targets(model, pat, observed)
     ref_mesh = build_mesh(pat, targets.cycle_s, None, ref.mesh)
-    problem_mesh = build_mesh(pat, ref.cycle_s, knee, mesh)
-    limits = hip_limits(ref, subject.hip_capacity)
-    bounds = default_bounds(model, device.knee_motor_peak_torque_nm, limits)
+    phase_tol = phase_tolerance(form.timing_tolerance)
+    problem_mesh = build_mesh(pat, targets.cycle_s, knee, mesh, phase_tol)
+    limits = hip_limits(ref, subject.hip_capacity, symmetric=not observed_is_asymmetric(observed))
+    bounds = timing_bounds(default_bounds(model, device.knee_motor_peak_torque_nm, limits), targets,
+                           form.timing_tolerance)
     spec = ProblemSpec(problem_mesh, knee, bounds, targets.speed_m_s, targets.stride_m,
-                       cost=dict(cost or DEFAULT_COST), q_track=None, tau_track=None, collocation=collocation,
-                       symmetric=symmetric)
-    locked_mesh = build_mesh(pat, ref.cycle_s, None, mesh)
+                       cost=dict(cost or form.cost), q_track=None, tau_track=None, collocation=collocation,
+                       symmetric=symmetric, cost_mode=form.cost_mode,
+                       cycle_bounds_s=cycle_bounds(targets, form.timing_tolerance))
+    locked_mesh = build_mesh(pat, targets.cycle_s, None, mesh, phase_tol)
     ref_on_mesh = resample(ref.guess, ref_mesh, locked_mesh)
     if collocation == "constant_rates":  # the reference was solved with trapezoidal rates
         ref_on_mesh = rates_from_states(ref_on_mesh, locked_mesh.node_times(ref_on_mesh.durations))
@@ -138,14 +194,12 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ocp = CrutchOCP(model, spec, nodes)
 
     # term scales from the reference (locked knee, same mesh), so every setting has the same objective
-    locked_spec = ProblemSpec(locked_mesh, None, bounds, targets.speed_m_s,
-                              targets.stride_m, cost=dict(spec.cost), q_track=spec.q_track, tau_track=spec.tau_track,
-                              collocation=collocation)
+    locked_spec = replace(spec, mesh=locked_mesh, knee=None, symmetric=False)
     # (a whole-cycle problem even for a half-cycle one: a symmetric objective is then the same cycle mean)
     locked = ocp if is_locked_setting(knee) and not symmetric else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
 
-    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, ref.cycle_s, collocation)
+    start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, targets.cycle_s, collocation)
     x0 = ocp.pack(start)
     log(f"predict: {ocp.x.shape[0]} variables, {ocp.g.shape[0]} constraints, "
         f"knee {describe_setting(knee)}")
@@ -162,13 +216,14 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     refined_from = warm_start if _is_refinement(warm_start, knee, mesh, collocation, symmetric) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
-        retry = _retry_with_coarse_multipliers(refined_from, out, model, spec, pat, ref.cycle_s, ocp, nodes, x0,
+        retry = _retry_with_coarse_multipliers(refined_from, out, model, spec, pat, targets.cycle_s, ocp, nodes, x0,
                                                progress, ipopt_options, log)
     first = out
     if retry is not None and retry.converged and retry.objective < out.objective:
         out = retry
     sol = ocp.whole_cycle(ocp.unpack(out.x))
-    result = _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits)
+    result = _assemble(model, ocp, sol, out, subject, device, knee, pattern, mesh, limits,
+                       None if observed is None else observed.model_dump(mode="json", exclude={"recording"}))
     if retry is not None:  # both solves are this prediction's work
         other = retry if out is first else first
         result.iterations += other.iterations
@@ -325,7 +380,8 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
 
 
 def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subject, device: Device,
-              knee: KneeSetting, pattern: str, mesh_name: str, limits: Mapping[str, float]) -> Prediction:
+              knee: KneeSetting, pattern: str, mesh_name: str, limits: Mapping[str, list[float]],
+              observed_record: dict | None = None) -> Prediction:
     mesh = ocp.spec.mesh
     time = mesh.node_times(sol.durations)
     stance = {c: mesh.node_stance(c) for c in CONTACTS}
@@ -352,6 +408,10 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         check["measures_error"] = str(err)
     infeasible = None if out.converged else _infeasibility_evidence(out.status, check, device, limits, knee,
                                                                    out.max_violation)
+    active = active_bounds(ocp, out.x, out.g) if out.g is not None else []
+    contributions = ocp.term_contributions(out.x)
+    total = sum(contributions.values())
+    cost_terms = {t: {"contribution": v, "share": v / total if total else None} for t, v in contributions.items()}
     return Prediction(
         converged=out.converged, status=out.status, iterations=out.iterations, solve_time_s=out.solve_time_s,
         time=time, q=sol.q, qd=sol.qd, qdd=sol.qdd, tau=sol.tau, grf=grf, grf_moments=moments, grf_points=points,
@@ -359,8 +419,9 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
         knee_peak_torque_nm=knee_peak, knee_torque_limit_nm=device.knee_motor_peak_torque_nm,
         crutch_peak_load_bw=crutch_peak, hip_torque_limits_nm=dict(limits), subject=subject.model_dump(),
         device=device.model_dump(), pattern=pattern, mesh=mesh_name, durations=np.asarray(sol.durations),
-        stride_m=sol.stride_m, infeasible_reason=infeasible,
-        extra={"jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
+        stride_m=sol.stride_m, infeasible_reason=infeasible, active_bounds=active, bound_limited=bound_limited(active),
+        extra={"cost_terms": cost_terms, "cost_mode": ocp.spec.cost_mode, "observed": observed_record,
+               "jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
                "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales,
                "collocation": ocp.spec.collocation, "symmetric": ocp.spec.symmetric,
                "midpoints": None if sol.mid is None else {k: v.tolist() for k, v in sol.mid.items()},

@@ -52,6 +52,8 @@ class Prediction:
     durations: np.ndarray
     stride_m: float
     infeasible_reason: str | None = None
+    active_bounds: list[dict[str, Any]] = field(default_factory=list)  # active_bounds.active_bounds at the solution
+    bound_limited: list[str] = field(default_factory=list)  # ClinicalMeasures.flat names an active bound decides
     coordinates: tuple[str, ...] = COORDINATES
     torque_names: tuple[str, ...] = TORQUE_NAMES
     extra: dict[str, Any] = field(default_factory=dict)
@@ -83,7 +85,8 @@ class Prediction:
             "check": self.check, "measures": self.measures.model_dump() if self.measures else None,
             "knee_peak_torque_nm": self.knee_peak_torque_nm, "knee_torque_limit_nm": self.knee_torque_limit_nm,
             "crutch_peak_load_bw": self.crutch_peak_load_bw, "hip_torque_limits_nm": self.hip_torque_limits_nm,
-            "durations": arr(self.durations), "stride_m": self.stride_m, "extra": self.extra,
+            "durations": arr(self.durations), "stride_m": self.stride_m, "active_bounds": self.active_bounds,
+            "bound_limited": self.bound_limited, "extra": self.extra,
         }
 
     @classmethod
@@ -100,7 +103,8 @@ class Prediction:
             knee_torque_limit_nm=d["knee_torque_limit_nm"], crutch_peak_load_bw=d["crutch_peak_load_bw"],
             hip_torque_limits_nm=d["hip_torque_limits_nm"], subject=d["subject"], device=d["device"],
             pattern=d["pattern"], mesh=d["mesh"], durations=a(d["durations"]), stride_m=d["stride_m"],
-            infeasible_reason=d.get("infeasible_reason"), extra=d.get("extra", {}))
+            infeasible_reason=d.get("infeasible_reason"), active_bounds=d.get("active_bounds", []),
+            bound_limited=d.get("bound_limited", []), extra=d.get("extra", {}))
 
     # ----- OpenSim files -------------------------------------------------------------------
     def write_mot(self, path: str | Path) -> Path:
@@ -142,4 +146,6 @@ class Prediction:
                 "cycle_s": round(float(self.time[-1] - self.time[0]), 3), "stride_m": round(self.stride_m, 4),
                 "mesh": self.mesh, "collocation": self.extra.get("collocation", "trapezoidal"),
                 "symmetric": bool(self.extra.get("symmetric", False)), "check": self.check,
+                "bound_limited": self.bound_limited, "active_bounds": self.active_bounds,
+                "cost_terms": self.extra.get("cost_terms"),
                 "refinement": self.extra.get("refinement")}

@@ -20,6 +20,7 @@ import numpy as np
 from .data import models_dir
 from .interpolation import hermite
 from .model import CrutchModel
+from .observed import ObservedGait
 from .ocp import (FORMULATION_VERSION, HIPS, MESH_SIZES, CrutchOCP, Guess, Mesh, NodeFunctions, ProblemSpec, build_mesh,
                   constant_rate_samples, default_bounds)
 from .patterns import CrutchPattern
@@ -47,9 +48,10 @@ class ReferenceCycle:
     pattern: str
     mesh: str
     guess: Guess
-    hip_peak_torques_nm: dict[str, float]
+    hip_peak_torques_nm: dict[str, list[float]]  # per hip coordinate: [peak negative, peak positive] torque, N m
     stages: list[dict]
     version: str = FORMULATION_VERSION
+    observed: dict | None = None  # the ObservedGait it was shaped to (None: the pattern's typical gait)
 
     @property
     def cycle_s(self) -> float:
@@ -59,7 +61,7 @@ class ReferenceCycle:
         """Write as ``.npz`` (arrays) with the metadata as a JSON string."""
         meta = {"key": self.key, "pattern": self.pattern, "mesh": self.mesh, "version": self.version,
                 "hip_peak_torques_nm": self.hip_peak_torques_nm, "stages": self.stages,
-                "stride_m": self.guess.stride_m}
+                "stride_m": self.guess.stride_m, "observed": self.observed}
         g = self.guess
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
@@ -74,13 +76,14 @@ class ReferenceCycle:
             g = Guess(z["q"], z["qd"], z["qdd"], z["tau"], z["grf"], z["jerk"], z["taud"], z["durations"],
                       float(meta["stride_m"]))
         return cls(meta["key"], meta["pattern"], meta["mesh"], g, meta["hip_peak_torques_nm"], meta["stages"],
-                   meta["version"])
+                   meta["version"], meta.get("observed"))
 
 
-def reference_key(model: CrutchModel, pattern: CrutchPattern, mesh: str) -> str:
-    """Content hash of everything that determines the reference."""
+def reference_key(model: CrutchModel, pattern: CrutchPattern, mesh: str, observed: ObservedGait | None = None) -> str:
+    """Content hash of everything that determines the reference (the observed gait shapes it)."""
     payload = {"subject": model.subject.model_dump(), "device": model.device.model_dump(),
-               "pattern": pattern.name, "mesh": [mesh, list(MESH_SIZES[mesh])], "formulation": FORMULATION_VERSION}
+               "pattern": pattern.name, "mesh": [mesh, list(MESH_SIZES[mesh])], "formulation": FORMULATION_VERSION,
+               "observed": None if observed is None else observed.key()}
     payload["subject"].pop("hip_capacity")  # the reference walk does not depend on it
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -94,25 +97,45 @@ def _stored_paths(key: str) -> list[Path]:
     return [models_dir() / "references" / f"{key}.npz", cache_dir() / "references" / f"{key}.npz"]
 
 
-def hip_peaks(model: CrutchModel, guess: Guess) -> dict[str, float]:
-    """Peak |hip torque| of each hip coordinate over the cycle, N m."""
+HIP_SAMPLES_PER_INTERVAL = 8  # the torque curve between the reference's nodes is sampled this often for its peaks
+
+
+def hip_peaks(model: CrutchModel, guess: Guess, times: np.ndarray) -> dict[str, list[float]]:
+    """Peak hip torque in each direction, [most negative, most positive] per hip coordinate, N m, on the
+    collocated curve between the nodes (cubic Hermite through tau and its rate), not the nodes alone."""
     names = model.coordinates[6:]
-    return {h: float(np.max(np.abs(guess.tau[:, names.index(h)]))) for h in HIPS}
+    t = np.asarray(times, float)
+    fine = np.concatenate([np.linspace(a, b, HIP_SAMPLES_PER_INTERVAL, endpoint=False) for a, b in zip(t[:-1], t[1:])])
+    tau = hermite(t, guess.tau, guess.taud, fine)
+    return {h: [float(min(tau[:, names.index(h)].min(), 0.0)), float(max(tau[:, names.index(h)].max(), 0.0))]
+            for h in HIPS}
 
 
 def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = REFERENCE_MESH,
-                   log: Callable[[str], None] = print, nodes: NodeFunctions | None = None) -> ReferenceCycle:
-    """Run the reference stages (template, IK, tracking homotopy); raise ReferenceError on failure."""
+                   log: Callable[[str], None] = print, nodes: NodeFunctions | None = None,
+                   observed: ObservedGait | None = None) -> ReferenceCycle:
+    """Run the reference stages (template and IK, or a recorded trial; tracking homotopy); raise ReferenceError
+    on failure. ``observed`` shapes the template (stride, cadence, clearance, hip ROM) or is the trial tracked."""
     stages = []
-    targets = gait_targets(model, pattern)
+    targets = gait_targets(model, pattern, observed)
     mesh = build_mesh(pattern, targets.cycle_s, None, mesh_name)
     times = mesh.node_times([s.duration_guess for s in mesh.segments])
-    log(f"reference: template {pattern.name}, stride {targets.stride_m:.3f} m, cycle {targets.cycle_s:.2f} s, "
+    source = observed.source if observed is not None else "typical gait"
+    log(f"reference: {source}, {pattern.name}, stride {targets.stride_m:.3f} m, cycle {targets.cycle_s:.2f} s, "
         f"{mesh.n_intervals} intervals")
-    q_ik, info = inverse_kinematics(model, mesh, targets, times)
-    stages.append({"stage": "inverse_kinematics", **info})
-    if not info["converged"]:
-        raise ReferenceError("inverse_kinematics", info["status"])
+    if observed is not None and observed.recording is not None:
+        q_ik = observed.recording.as_array(times - times[0])
+        tx = model.coordinate_index("pelvis_tx")
+        q_ik[:, tx] -= q_ik[0, tx]
+        q_ik[-1] = q_ik[0]
+        q_ik[-1, tx] = targets.stride_m
+        stages.append({"stage": "recorded_trial", "converged": True, "status": observed.recording.source})
+    else:
+        q_ik, info = inverse_kinematics(model, mesh, targets, times)
+        stages.append({"stage": "inverse_kinematics", **info})
+        log(f"reference: inverse kinematics: {info['status']} in {info['iterations']} iterations")
+        if not info["converged"]:
+            raise ReferenceError("inverse_kinematics", info["status"])
     guess = balanced_guess(model, mesh, times, q_ik, targets.stride_m)
     nodes = nodes or NodeFunctions(model)
     x = None
@@ -121,7 +144,9 @@ def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = 
         b.residual_n = b.residual_nm = residual
         b.contact_tolerance_n = contact_tol
         b.torque_tolerance_nm = torque_tol
-        spec = ProblemSpec(mesh, None, b, targets.speed_m_s, targets.stride_m, cost=dict(TRACK_COST), q_track=q_ik)
+        # tracking error per unit time: an integral would be smallest on the shortest cycle the bounds allow
+        spec = ProblemSpec(mesh, None, b, targets.speed_m_s, targets.stride_m, cost=dict(TRACK_COST), q_track=q_ik,
+                           cost_mode="mean")
         ocp = CrutchOCP(model, spec, nodes)
         x0 = ocp.pack(guess) if x is None else x
         out = solve_ocp(ocp, x0)
@@ -133,18 +158,19 @@ def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = 
             raise ReferenceError(stage, out.status)
         x = out.x
         guess = ocp.unpack(x)
-    return ReferenceCycle(reference_key(model, pattern, mesh_name), pattern.name, mesh_name, guess,
-                          hip_peaks(model, guess), stages)
+    return ReferenceCycle(reference_key(model, pattern, mesh_name, observed), pattern.name, mesh_name, guess,
+                          hip_peaks(model, guess, mesh.node_times(guess.durations)), stages,
+                          observed=None if observed is None else observed.model_dump(mode="json"))
 
 
 def get_reference(model: CrutchModel, pattern: CrutchPattern, log: Callable[[str], None] = print,
-                  nodes: NodeFunctions | None = None) -> ReferenceCycle:
-    """Stored reference if there is one for this subject/device/pattern, else compute and cache it."""
-    key = reference_key(model, pattern, REFERENCE_MESH)
+                  nodes: NodeFunctions | None = None, observed: ObservedGait | None = None) -> ReferenceCycle:
+    """Stored reference if there is one for this subject/device/pattern/observed gait, else compute and cache it."""
+    key = reference_key(model, pattern, REFERENCE_MESH, observed)
     for path in _stored_paths(key):
         if path.is_file():
             return ReferenceCycle.load(path)
-    ref = make_reference(model, pattern, REFERENCE_MESH, log, nodes)
+    ref = make_reference(model, pattern, REFERENCE_MESH, log, nodes, observed)
     ref.save(_stored_paths(key)[1])
     return ref
 

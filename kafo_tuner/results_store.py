@@ -81,7 +81,7 @@ LINEAR_SOLVER_ENV = "KAFO_LINEAR_SOLVER"
 def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
                 version: Mapping[str, str] | None = None, symmetric: bool = False,
                 tolerance: float | None = None, restarts: bool = False, start: str | None = None,
-                max_iterations: int | None = None) -> str:
+                max_iterations: int | None = None, observed: Any = None, formulation: Any = None) -> str:
     """SHA-256 (hex) of everything that determines a prediction; ``knee=None`` is the locked knee.
 
     ``symmetric`` enters the key only when set, so the keys of earlier (full-cycle) predictions stand; its
@@ -103,6 +103,10 @@ def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
         payload["start"] = start
     if max_iterations is not None:
         payload["max_iterations"] = int(max_iterations)
+    if observed is not None:  # the observed walk shapes the reference and centres the timing bounds
+        payload["observed"] = _plain(observed)
+    if formulation is not None:
+        payload["formulation"] = _plain(formulation)
     solver = os.environ.get(LINEAR_SOLVER_ENV, "").strip().lower()
     if solver not in ("", "mumps"):  # another linear solver takes IPOPT along another path, to its own answer
         payload["linear_solver"] = solver

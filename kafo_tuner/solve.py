@@ -76,6 +76,7 @@ class SolveOutcome:
     solve_time_s: float
     objective: float
     max_violation: float
+    g: np.ndarray | None = None  # constraint values at x
 
 
 class _IterationReporter(ca.Callback):
@@ -340,4 +341,4 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None
     status = stats.get("return_status", "unknown")
     converged = bool(stats.get("success", False)) and status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel()[:n], converged, status, int(stats.get("iter_count", -1)),
-                        elapsed, float(sol["f"]), viol)
+                        elapsed, float(sol["f"]), viol, g)

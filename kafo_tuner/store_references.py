@@ -1,4 +1,5 @@
-"""Recompute the stored reference cycles of the default subjects: ``python -m kafo_tuner.store_references``."""
+"""Recompute the stored reference cycles of the default subjects, each shaped to its default observed walk
+(``observed.default_observed``): ``python -m kafo_tuner.store_references [NAME ...]``."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import time
 
 from .data import models_dir
 from .model import build_model
+from .observed import default_observed
 from .patterns import load_pattern
 from .reference import make_reference
 from .subject import Subject
@@ -23,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         t0 = time.perf_counter()
         model = build_model(DEFAULT_SUBJECTS[name])
-        ref = make_reference(model, pattern)
+        ref = make_reference(model, pattern, observed=default_observed(model.subject))
         path = models_dir() / "references" / f"{ref.key}.npz"
         ref.save(path)
         print(f"{name}: wrote {path} ({time.perf_counter() - t0:.0f} s)")

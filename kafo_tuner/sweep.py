@@ -29,7 +29,11 @@ from typing import Any, Callable, Literal, Mapping, NamedTuple, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .decision import (COMPONENTS, measure_intervals, overlapping, flexion_order, score_components,  # noqa: F401
+                       score_interval, scored_components)
+from .formulation import Formulation
 from .knee import KneeTrajectory, PerLegKnee, knee_setting_from_dict
+from .observed import ObservedGait
 from .progress import StopSolve
 from .measures import ClinicalMeasures
 from .results_store import ResultStore, engine_version, request_key
@@ -52,12 +56,15 @@ _DISTANCE_SCALE = {"k_a": 10.0, "k_s": 0.1, "k_w": 0.1, "t_c": 0.1}
 _UNITS = {"k_a": "deg", "k_s": "", "k_w": "", "t_c": "s"}
 
 RULE = (
-    "A setting is eligible if its prediction converged, is feasible for the motor and the hips, passed the "
-    "dynamic-consistency check, keeps the knee motor's peak torque below {motor_pct:.0f} % of its limit and "
-    "keeps both foot clearances at or above {clearance_cm:.1f} cm. Its score is the mean of four percentage "
-    "changes against the locked knee: the lower of the two foot clearances, stride length, cadence, and the "
-    "mean of right and left hip flexion range of motion. The eligible setting with the highest score is "
-    "recommended; if no eligible setting scores above 0 %, keep the knee locked.")
+    "A setting is eligible if its prediction converged, passed the independent check, keeps the knee motor's peak "
+    "torque below {motor_pct:.0f} % of its limit and keeps both foot clearances at or above {clearance_cm:.1f} cm. "
+    "Its score is the mean percentage change against the locked knee of the lower foot clearance, the walking speed "
+    "(stride and cadence counted once, together) and the summed right and left hip flexion range of motion, "
+    "leaving out any of them that a bound of the formulation decides. Each score has an interval, from the "
+    "measures' intervals (the starts within 1 % of the lowest objective, at least 2 % either way) and the locked "
+    "knee's. The best setting is recommended alone only if its interval lies above every other setting's and the "
+    "locked knee's; otherwise those whose intervals reach it are equivalent within the model's uncertainty: choose "
+    "among them by comfort, starting with the smallest flexion (the locked knee if it is among them).")
 
 
 # ============================================================================ inputs
@@ -311,6 +318,13 @@ class SettingResult(BaseModel):
     spread: dict[str, float] | None = Field(None, description=(
         "With restarts: largest minus smallest value of each measure over the usable starts, by "
         "ClinicalMeasures.flat names, in their units (m, steps/min, deg)."))
+    intervals: dict[str, list[float]] | None = Field(None, description=(
+        "Each measure's interval [low, high] by ClinicalMeasures.flat names: over the usable starts whose objective "
+        "is within OBJECTIVE_MARGIN of the best, widened to at least MEASURE_FLOOR of the kept value each way."))
+    bound_limited: list[str] = Field(default_factory=list, description=(
+        "Measures (ClinicalMeasures.flat names) that an active bound of the formulation decides: artefacts, "
+        "left out of the score."))
+    active_bounds: list[dict[str, Any]] = Field(default_factory=list, description="Prediction.active_bounds.")
 
 
 class Recommendation(BaseModel):
@@ -322,6 +336,10 @@ class Recommendation(BaseModel):
     rule: str
     reason: str
     scores: dict[str, float | None] = Field(default_factory=dict, description="Score per label, %; null = ineligible.")
+    score_intervals: dict[str, list[float]] = Field(default_factory=dict, description=(
+        "Score interval [low, high] per eligible label, %, from the measures' intervals and the baseline's."))
+    indistinguishable: list[str] = Field(default_factory=list, description=(
+        "Labels whose score intervals overlap the best one's: the model cannot tell them apart."))
     ineligible: dict[str, str] = Field(default_factory=dict, description="Why a setting was not eligible.")
 
 
@@ -407,9 +425,12 @@ def solve_request(payload: Mapping[str, Any],
         tol, cap = payload.get("tolerance"), payload.get("max_iterations")
         options = ({} if tol is None else tolerance_options(float(tol))) | \
             ({} if cap is None else {"ipopt.max_iter": int(cap)})
+        observed = ObservedGait.model_validate(payload["observed"]) if payload.get("observed") else None
+        form = Formulation.model_validate(payload["formulation"]) if payload.get("formulation") else None
         pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
                        mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)),
-                       ipopt_options=options or None, via_mesh=payload.get("via_mesh"))
+                       ipopt_options=options or None, via_mesh=payload.get("via_mesh"), observed=observed,
+                       formulation=form)
         return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
     except Exception as exc:  # reported per setting, the sweep goes on
         if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):
@@ -596,7 +617,10 @@ def _summarise(plan: PlannedSetting | None, pred: Any, key: str, th: Thresholds,
         knee_peak_torque_nm=_get(pred, "knee_peak_torque_nm"),
         knee_torque_limit_nm=_get(pred, "knee_torque_limit_nm"),
         crutch_peak_load_bw=_get(pred, "crutch_peak_load_bw"), warnings=warnings, prediction_id=key,
-        from_cache=from_cache, warm_start_from=warm_label, solved_on=solved_on)
+        from_cache=from_cache, warm_start_from=warm_label, solved_on=solved_on,
+        intervals=(_get(pred, "extra") or {}).get("intervals") or (
+            None if measures is None else measure_intervals(measures, [], None)),
+        bound_limited=list(_get(pred, "bound_limited", []) or []), active_bounds=list(_get(pred, "active_bounds", []) or []))
 
 
 def _unsolved(plan: PlannedSetting | None, status: SettingStatus, message: str,
@@ -610,24 +634,13 @@ def _unsolved(plan: PlannedSetting | None, status: SettingStatus, message: str,
 
 # ============================================================================ recommendation
 
-def _pct(value: float, base: float) -> float:
-    return 100.0 * (value - base) / abs(base) if base else 0.0
-
-
-def score_components(m: ClinicalMeasures, base: ClinicalMeasures) -> dict[str, float]:
-    """The four percentage changes against the locked knee that make up the score."""
-    return {
-        "foot_clearance": _pct(min(m.foot_clearance_m.right, m.foot_clearance_m.left),
-                               min(base.foot_clearance_m.right, base.foot_clearance_m.left)),
-        "stride_length": _pct(m.stride_length_m, base.stride_length_m),
-        "cadence": _pct(m.cadence_steps_per_min, base.cadence_steps_per_min),
-        "hip_flexion_rom": _pct(m.hip_flexion_rom_deg.right + m.hip_flexion_rom_deg.left,
-                                base.hip_flexion_rom_deg.right + base.hip_flexion_rom_deg.left),
-    }
+def _intervals_of(s: SettingResult) -> dict[str, list[float]]:
+    """A result's measure intervals; without several starts, the floor around its measures alone."""
+    return s.intervals or measure_intervals(s.measures, [], None)
 
 
 def recommend(baseline: SettingResult, settings: list[SettingResult], th: Thresholds) -> Recommendation:
-    """Apply ``RULE`` to the sweep's results."""
+    """Apply ``RULE`` to the sweep's results (decision.py: intervals, score, overlap)."""
     rule = RULE.format(motor_pct=100 * th.motor_limit_fraction, clearance_cm=100 * th.clearance_min_m)
     if baseline.status != "solved" or baseline.measures is None:
         return Recommendation(label=None, rule=rule, reason=(
@@ -635,7 +648,7 @@ def recommend(baseline: SettingResult, settings: list[SettingResult], th: Thresh
             f"{': ' + baseline.error if baseline.error else ''}), so changes cannot be measured"))
     scores: dict[str, float | None] = {}
     ineligible: dict[str, str] = {}
-    parts: dict[str, dict[str, float]] = {}
+    eligible: list[SettingResult] = []
     blocking = {"not_converged", "infeasible", "check_failed", "motor_at_limit", "low_clearance", "solve_failed",
                 "invalid_setting"}
     for s in settings:
@@ -644,28 +657,62 @@ def recommend(baseline: SettingResult, settings: list[SettingResult], th: Thresh
             why = why or [s.error or s.status]
         if why:
             scores[s.label], ineligible[s.label] = None, "; ".join(why)
-            continue
-        parts[s.label] = score_components(s.measures, baseline.measures)
-        scores[s.label] = sum(parts[s.label].values()) / len(parts[s.label])
-    ranked = sorted((v, k) for k, v in scores.items() if v is not None)
+        else:
+            eligible.append(s)
     caveat = ""
     if baseline.warnings:
         caveat = "; note, with the knee locked too: " + "; ".join(w.message for w in baseline.warnings)
-    if not ranked:
+    if not eligible:
         return Recommendation(label=BASELINE_LABEL, rule=rule, scores=scores, ineligible=ineligible,
                               reason="keep the knee locked: no setting of the grid is eligible" + caveat)
-    best_score, best = ranked[-1]
+    limited = set(baseline.bound_limited).union(*(s.bound_limited for s in eligible))
+    comps = scored_components(limited)
+    left_out = [c.replace("_", " ") for c in COMPONENTS if c not in comps]
+    note = f"; left out of the score, decided by a bound: {', '.join(left_out)}" if left_out else ""
+    if not comps:
+        return Recommendation(label=None, rule=rule, scores=scores, ineligible=ineligible,
+                              reason="no recommendation: a bound of the formulation decides every scored measure")
+    base_iv = _intervals_of(baseline)
+    parts = {s.label: {c: v for c, v in score_components(s.measures, baseline.measures).items() if c in comps}
+             for s in eligible}
+    for s in eligible:
+        scores[s.label] = sum(parts[s.label].values()) / len(comps)
+    bands = {BASELINE_LABEL: score_interval(base_iv, base_iv, baseline.measures, comps)}
+    bands.update({s.label: score_interval(_intervals_of(s), base_iv, baseline.measures, comps) for s in eligible})
+    best = max(eligible, key=lambda s: scores[s.label])
+    best_score = scores[best.label]
+    common = dict(rule=rule, scores=scores, ineligible=ineligible,
+                  score_intervals={k: [round(a, 3), round(b, 3)] for k, (a, b) in bands.items()})
+    lo, hi = bands[best.label]
     if best_score <= 0.0:
-        return Recommendation(label=BASELINE_LABEL, rule=rule, scores=scores, ineligible=ineligible,
-                              reason=f"keep the knee locked: the best eligible setting ({best}) scores "
-                                     f"{best_score:+.1f} %, no improvement on the locked knee" + caveat)
-    chosen = next(s for s in settings if s.label == best)
-    detail = ", ".join(f"{k.replace('_', ' ')} {v:+.1f} %" for k, v in parts[best].items())
-    reason = f"{best}: score {best_score:+.1f} % ({detail})"
-    if len(ranked) > 1:
-        reason += f"; next best {ranked[-2][1]} ({ranked[-2][0]:+.1f} %)"
-    return Recommendation(label=best, index=chosen.index, parameters=chosen.parameters, rule=rule, reason=reason,
-                          scores=scores, ineligible=ineligible)
+        return Recommendation(label=BASELINE_LABEL, indistinguishable=[], **common,
+                              reason=f"keep the knee locked: the best eligible setting ({best.label}) scores "
+                                     f"{best_score:+.1f} % [{lo:+.1f}, {hi:+.1f}], no improvement on the locked knee"
+                                     + note + caveat)
+    group = overlapping(bands, best.label)
+    detail = ", ".join(f"{k.replace('_', ' ')} {v:+.1f} %" for k, v in parts[best.label].items())
+    if group == [best.label]:
+        runner_up = max((k for k in bands if k != best.label), key=lambda k: bands[k][1])
+        reason = (f"{best.label}: score {best_score:+.1f} % [{lo:+.1f}, {hi:+.1f}] ({detail}), above every other "
+                  f"setting's interval (next highest reach: {runner_up}, up to {bands[runner_up][1]:+.1f} %)")
+        return Recommendation(label=best.label, index=best.index, parameters=best.parameters, reason=reason + note
+                              + caveat, indistinguishable=[], **common)
+    by_label = {s.label: s for s in eligible}
+    members = sorted(group, key=lambda k: flexion_order(None if k == BASELINE_LABEL else by_label[k].parameters))
+    chosen = members[0]
+    names = ", ".join(members)
+    if chosen == BASELINE_LABEL:
+        reason = (f"no setting is distinguishable from the locked knee within the model's uncertainty ({names}: "
+                  f"score intervals overlap; best {best.label} {best_score:+.1f} % [{lo:+.1f}, {hi:+.1f}]); keep the "
+                  f"knee locked or choose by comfort")
+        return Recommendation(label=BASELINE_LABEL, indistinguishable=members, reason=reason + note + caveat,
+                              **common)
+    s = by_label[chosen]
+    reason = (f"{names}: equivalent within the model's uncertainty (score intervals overlap; best {best.label} "
+              f"{best_score:+.1f} % [{lo:+.1f}, {hi:+.1f}]); choose by comfort, start with the smallest flexion, "
+              f"{chosen}, which meets the clearance threshold")
+    return Recommendation(label=chosen, index=s.index, parameters=s.parameters, indistinguishable=members,
+                          reason=reason + note + caveat, **common)
 
 
 # ============================================================================ the sweep
@@ -915,9 +962,13 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
         kept = keep_best(records)
         records[kept].kept = True
         chosen = pred if kept == 0 else dicts[(label, records[kept].start)]
+        intervals = None
+        if records[kept].usable and records[kept].measures is not None:
+            intervals = measure_intervals(records[kept].measures, [(r.objective, r.measures) for r in records
+                                                                   if r.usable], records[kept].objective)
         chosen = {**chosen, "extra": {**(chosen.get("extra") or {}),
                                       "starts": [r.model_dump(mode="json") for r in records],
-                                      "spread": measure_spread(records)}}
+                                      "spread": measure_spread(records), "intervals": intervals}}
         store.put(best_key, chosen, {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
                                      "restarts": True})
         outcomes[label] = (plan, best_key, chosen, False, records[kept].start, worker)
@@ -966,7 +1017,8 @@ def sweep(subject: Subject, device: Device | None = None,
           thresholds: Thresholds | None = None, should_stop: Callable[[], bool] | None = None,
           abort_marker: str | os.PathLike[str] | None = None, hard_stop: bool = False,
           symmetric: bool = False, tolerance: float | None = None, restarts: bool = False,
-          max_iterations: int | None = None) -> SweepResult:
+          max_iterations: int | None = None, observed: ObservedGait | None = None,
+          formulation: Formulation | None = None) -> SweepResult:
     """Predict the locked knee and every grid setting; measures, changes, warnings, recommendation.
 
     ``grid`` maps k_a (deg), k_s, k_w, t_c (s) to lists of values (default ``{"k_a": [20, 30, 40, 50]}``),
@@ -983,7 +1035,7 @@ def sweep(subject: Subject, device: Device | None = None,
     tenths of a per cent and whose measures differ by several per cent. Without ``restarts``, a knee setting
     whose solve stops unconverged for a reason other than infeasibility is solved once more from a second
     start (``second_start``), and reports both. ``max_iterations`` caps every solve's IPOPT iterations
-    (default 1,500).
+    (default 1,500). ``observed`` (the patient's locked-knee walk) and ``formulation`` are passed to ``predict``.
     """
     started = time.perf_counter()
     device = device or Device()
@@ -1012,7 +1064,9 @@ def sweep(subject: Subject, device: Device | None = None,
     baseline_result: SettingResult | None = None
     base_request = {"subject": subject.model_dump(mode="json"), "device": device.model_dump(mode="json"),
                     "pattern": pattern, "mesh": mesh, "symmetric": symmetric, "tolerance": tolerance,
-                    "max_iterations": max_iterations}
+                    "max_iterations": max_iterations,
+                    "observed": None if observed is None else observed.model_dump(mode="json"),
+                    "formulation": None if formulation is None else formulation.model_dump(mode="json")}
     marker = str(abort_marker) if abort_marker is not None else None
     # per label, what a final summary needs: (plan, key, prediction dict, from cache, warm-start label, worker)
     outcomes: dict[str, tuple[PlannedSetting | None, str, dict[str, Any], bool, str | None, str | None]] = {}
@@ -1021,7 +1075,8 @@ def sweep(subject: Subject, device: Device | None = None,
 
     def key_of(knee: Any, best_of_starts: bool = False, start: str | None = None) -> str:
         return request_key(subject, device, knee, pattern, mesh, version, symmetric=symmetric, tolerance=tolerance,
-                           restarts=best_of_starts or start is not None, start=start, max_iterations=max_iterations)
+                           restarts=best_of_starts or start is not None, start=start, max_iterations=max_iterations,
+                           observed=base_request["observed"], formulation=base_request["formulation"])
 
     def emit(event: SweepEvent) -> None:
         if progress is not None:
@@ -1189,12 +1244,18 @@ def sweep(subject: Subject, device: Device | None = None,
 
 # ============================================================================ table export
 
+_INTERVAL_COLUMNS = {"foot_clearance_right_m": "foot_clearance_m.right", "foot_clearance_left_m": "foot_clearance_m.left",
+                     "stride_length_m": "stride_length_m", "cadence_steps_per_min": "cadence_steps_per_min",
+                     "hip_flexion_rom_right_deg": "hip_flexion_rom_deg.right",
+                     "hip_flexion_rom_left_deg": "hip_flexion_rom_deg.left"}
 CSV_COLUMNS = ("label", "index", *PARAMETERS, "status", "converged", "iterations", "solve_time_s",
                "foot_clearance_right_m", "foot_clearance_left_m", "stride_length_m", "cadence_steps_per_min",
                "hip_flexion_rom_right_deg", "hip_flexion_rom_left_deg",
                "change_foot_clearance_right_pct", "change_foot_clearance_left_pct", "change_stride_length_pct",
                "change_cadence_pct", "change_hip_flexion_rom_right_pct", "change_hip_flexion_rom_left_pct",
-               "knee_peak_torque_nm", "knee_torque_limit_nm", "crutch_peak_load_bw", "score_pct", "recommended",
+               "knee_peak_torque_nm", "knee_torque_limit_nm", "crutch_peak_load_bw", "score_pct", "score_low_pct",
+               "score_high_pct", "recommended", "indistinguishable", "bound_limited",
+               *(f"{m}_{end}" for m in _INTERVAL_COLUMNS for end in ("low", "high")),
                "warnings", "prediction_id", "starts")
 
 
@@ -1221,8 +1282,16 @@ def csv_rows(result: SweepResult) -> list[dict[str, Any]]:
         row.update(knee_peak_torque_nm=s.knee_peak_torque_nm, knee_torque_limit_nm=s.knee_torque_limit_nm,
                    crutch_peak_load_bw=s.crutch_peak_load_bw, score_pct=result.recommendation.scores.get(s.label),
                    recommended=s.label == result.recommendation.label,
+                   indistinguishable=s.label in result.recommendation.indistinguishable,
+                   bound_limited=" ".join(s.bound_limited) or None,
                    warnings=" | ".join(w.message for w in s.warnings), prediction_id=s.prediction_id,
                    starts=spread_text(s) if s.starts else None)
+        band = result.recommendation.score_intervals.get(s.label)
+        if band is not None:
+            row.update(score_low_pct=band[0], score_high_pct=band[1])
+        for column, flat in _INTERVAL_COLUMNS.items():
+            if s.intervals and flat in s.intervals:
+                row[f"{column}_low"], row[f"{column}_high"] = s.intervals[flat]
         rows.append({c: ("" if row.get(c) is None else row.get(c)) for c in CSV_COLUMNS})
     return rows
 

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from .model import CrutchModel, point_wrench
+from .observed import ObservedGait
 from .ocp import GRF_SLICES, KNEES, N_GRF, Guess, Mesh
 from .patterns import CONTACTS, CrutchPattern
 
@@ -33,20 +34,46 @@ class GaitTargets:
     crutch_forward_offset_m: float
     foot_lift_m: float
     crutch_lift_m: float
+    foot_lift_per_side_m: tuple[float, float] | None = None   # (right, left), from an observed clearance
+    hip_rom_rad: tuple[float, float] | None = None            # (right, left) hip flexion ROM to shape towards
 
     @property
     def speed_m_s(self) -> float:
         return self.stride_m / self.cycle_s
 
+    def foot_lift(self, side: str) -> float:
+        """Peak height of that foot's lowest sole point in swing, m."""
+        if self.foot_lift_per_side_m is None:
+            return self.foot_lift_m
+        return self.foot_lift_per_side_m[0 if side == "r" else 1]
 
-def gait_targets(model: CrutchModel, pattern: CrutchPattern, cadence_steps_per_min: float | None = None) -> GaitTargets:
-    """Stride from stature, cadence from the pattern's reference (two steps per cycle)."""
+
+# the template lifts a foot as lift * sin^2(pi s) over its swing (s from 0 to 1); clearance is measured over
+# the middle of the swing, whose edges (s = 0.2, 0.8) are at sin^2(0.2 pi) = 0.345 of the lift
+_MID_SWING_LIFT_FRACTION = float(np.sin(0.2 * np.pi) ** 2)
+_MIN_FOOT_LIFT_M = 0.03
+
+
+def gait_targets(model: CrutchModel, pattern: CrutchPattern, observed: ObservedGait | None = None) -> GaitTargets:
+    """The walk the reference is shaped to: the observed one where it is known, else the pattern's typical SCI
+    gait (stride per stature and cadence, ``models/patterns/*.json``, two steps per cycle)."""
     ref = pattern.reference
-    cadence = cadence_steps_per_min or ref["cadence_steps_per_min"]
-    return GaitTargets(stride_m=ref["stride_per_height"] * model.subject.height_m, cycle_s=120.0 / cadence,
+    cycle = 120.0 / ref["cadence_steps_per_min"]
+    stride = ref["stride_per_height"] * model.subject.height_m
+    lift, rom = None, None
+    if observed is not None:
+        cycle, stride = observed.cycle_s(cycle), observed.stride_m(stride, cycle)
+        if observed.foot_clearance_m is not None:
+            c = observed.foot_clearance_m
+            lift = tuple(max(v / _MID_SWING_LIFT_FRACTION, _MIN_FOOT_LIFT_M) for v in (c.right, c.left))
+        if observed.hip_flexion_rom_deg is not None:
+            h = observed.hip_flexion_rom_deg
+            rom = (float(np.radians(h.right)), float(np.radians(h.left)))
+    return GaitTargets(stride_m=stride, cycle_s=cycle,
                        crutch_lateral_offset_m=ref["crutch_lateral_offset_m"],
                        crutch_forward_offset_m=ref["crutch_forward_offset_m"],
-                       foot_lift_m=ref["foot_lift_m"], crutch_lift_m=ref["crutch_lift_m"])
+                       foot_lift_m=ref["foot_lift_m"], crutch_lift_m=ref["crutch_lift_m"],
+                       foot_lift_per_side_m=lift, hip_rom_rad=rom)
 
 
 def contact_paths(model: CrutchModel, mesh: Mesh, targets: GaitTargets, times: np.ndarray) -> dict[str, np.ndarray]:
@@ -63,7 +90,7 @@ def contact_paths(model: CrutchModel, mesh: Mesh, targets: GaitTargets, times: n
         sign = 1.0 if side == "r" else -1.0
         if c.startswith("foot"):
             base = model.point_position(model.foot_mid_name(side), q0)
-            offset_x, z, lift = base[0], base[2], targets.foot_lift_m
+            offset_x, z, lift = base[0], base[2], targets.foot_lift(side)
         else:
             offset_x = targets.crutch_forward_offset_m
             z = sign * (model.dimensions["hip_half_width_m"] + targets.crutch_lateral_offset_m)
@@ -132,6 +159,7 @@ def inverse_kinematics(model: CrutchModel, mesh: Mesh, targets: GaitTargets, tim
         w[model.coordinate_index("pelvis_tz")] = 1.0
         w[model.coordinate_index("pelvis_ty")] = 0.01
         J += ca.sumsqr(ca.DM(np.sqrt(w)) * (q - ca.DM(ref)))
+    J += _hip_rom_term(model, paths, targets, times, [ca.DM(sel) @ Qf[:, k] for k in range(N)])
     shift = np.zeros(nf)
     shift[list(free).index(tx)] = targets.stride_m
     for k in range(N):
@@ -151,6 +179,26 @@ def inverse_kinematics(model: CrutchModel, mesh: Mesh, targets: GaitTargets, tim
     q[N, tx] += targets.stride_m
     return q, {"converged": bool(stats["success"]), "status": stats["return_status"],
                "iterations": int(stats["iter_count"]), "cost": float(sol["f"])}
+
+
+HIP_ROM_WEIGHT = 5.0  # per node and rad^2: below the contact targets' (100 per m^2, 1000 on sole height)
+
+
+def _hip_rom_term(model: CrutchModel, paths: dict[str, np.ndarray], targets: GaitTargets, times: np.ndarray,
+                  q: list) -> ca.SX | float:
+    """Draw each hip's flexion towards the observed ROM: its deviation from its own cycle mean follows the foot's
+    forward position relative to the advancing pelvis, scaled to half the ROM (0 without an observed ROM)."""
+    if targets.hip_rom_rad is None:
+        return 0.0
+    J = 0.0
+    N = len(q)
+    for rom, side in zip(targets.hip_rom_rad, ("r", "l")):
+        rel = paths[f"foot_{side}"][:N, 0] - targets.speed_m_s * times[:N]
+        u = (rel - 0.5 * (rel.max() + rel.min())) / (0.5 * (rel.max() - rel.min()))
+        i = model.coordinate_index(f"hip_flexion_{side}")
+        h = ca.vertcat(*[qk[i] for qk in q])
+        J += HIP_ROM_WEIGHT * ca.sumsqr(h - ca.sum1(h) / N - 0.5 * rom * ca.DM(u))
+    return J
 
 
 def periodic_derivatives(times: np.ndarray, q: np.ndarray, stride_m: float, tx: int):

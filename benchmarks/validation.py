@@ -1,0 +1,140 @@
+"""The study's SCI subject on the clinician path, beside the study (seed 004): the validation table.
+
+Runs the locked knee and the k_a 20-50 deg sweep for the study's SCI subject (male, 72 kg, 1.72 m) with its
+measured locked-knee walk as the observed gait, every setting from several starts, and prints:
+
+- the locked-knee measures beside the experiment and the study's prediction;
+- the sweep beside the study's, with each measure's interval and the bounds that decide any measure;
+- which of the study's trends hold, and the recommendation.
+
+    python benchmarks/validation.py                      # the clinician path (see --help)
+    python benchmarks/validation.py --mesh dense_support  # a quicker look on the mesh the clinician path halves
+
+Results are cached as a sweep's are (``--cache-dir``, default a fresh temporary directory: solved from scratch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from kafo_tuner import Subject
+from kafo_tuner.observed import STUDY_SCI_GAIT, ObservedGait
+from kafo_tuner.results_store import ResultStore
+from kafo_tuner.sweep import make_runner, sweep
+
+# seed 004, Results: the SCI subject's locked-knee experiment and the study's predictions
+EXPERIMENT = {"stride": 0.51, "cadence": 30.23, "clear_r": 3.60, "clear_l": 1.50, "rom_r": 58.0, "rom_l": 54.0}
+STUDY_LOCKED = {"stride": 0.51, "cadence": 27.26, "clear_r": 4.82, "clear_l": 4.72, "rom_r": 26.0, "rom_l": 17.0}
+STUDY_SWEEP = {"stride": "max 0.54 at 40", "cadence": "max 33.37 at 50", "clear": "max 5.56 / 6.16 at 30",
+               "rom": "max 40.09 / 26.31 at 40"}
+COLUMNS = (("stride", "stride_length_m", 1.0, "{:.3f}"), ("cadence", "cadence_steps_per_min", 1.0, "{:.1f}"),
+           ("clear_r", "foot_clearance_m.right", 100.0, "{:.2f}"), ("clear_l", "foot_clearance_m.left", 100.0, "{:.2f}"),
+           ("rom_r", "hip_flexion_rom_deg.right", 1.0, "{:.1f}"), ("rom_l", "hip_flexion_rom_deg.left", 1.0, "{:.1f}"))
+
+
+def _row(label: str, flat: dict | None, intervals: dict | None = None) -> str:
+    if flat is None:
+        return f"| {label} | " + " | ".join("-" for _ in COLUMNS) + " |"
+    cells = []
+    for _, name, unit, fmt in COLUMNS:
+        cell = fmt.format(flat[name] * unit)
+        if intervals and name in intervals:
+            lo, hi = (v * unit for v in intervals[name])
+            cell += f" [{fmt.format(lo)}, {fmt.format(hi)}]"
+        cells.append(cell)
+    return f"| {label} | " + " | ".join(cells) + " |"
+
+
+def trends(base: dict, flexed: dict[float, dict]) -> dict[str, bool]:
+    """The study's published trends, on point values: which hold."""
+    ka = sorted(flexed)
+    clear = {k: min(flexed[k]["foot_clearance_m.right"], flexed[k]["foot_clearance_m.left"]) for k in ka}
+    stride = {k: flexed[k]["stride_length_m"] for k in ka}
+    rom = {k: flexed[k]["hip_flexion_rom_deg.right"] + flexed[k]["hip_flexion_rom_deg.left"] for k in ka}
+    cad = [flexed[k]["cadence_steps_per_min"] for k in ka]
+    base_rom = base["hip_flexion_rom_deg.right"] + base["hip_flexion_rom_deg.left"]
+    moderate = [k for k in ka if k not in (ka[0], ka[-1])]
+    return {
+        "clearance best at moderate flexion (not at the grid's ends)": max(clear, key=clear.get) in moderate,
+        "stride best near 40 deg (30-50)": 30 <= max(stride, key=stride.get) <= 50 and max(stride, key=stride.get) != ka[0],
+        "hip ROM best near 40 deg (30-50)": 30 <= max(rom, key=rom.get) <= 50 and max(rom, key=rom.get) != ka[0],
+        "cadence rising with flexion (last above first)": cad[-1] > cad[0],
+        "every flexed setting above the locked knee in hip ROM": all(rom[k] > base_rom for k in ka),
+        "every flexed setting above the locked knee in cadence": all(c > base["cadence_steps_per_min"] for c in cad),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mesh", default="dense_support_fine")
+    ap.add_argument("--tol", type=float, default=1e-8)
+    ap.add_argument("--no-symmetric", action="store_true")
+    ap.add_argument("--ka", type=float, nargs="+", default=[20, 30, 40, 50])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-restarts", action="store_true", help="one start per setting (no intervals from starts)")
+    ap.add_argument("--cache-dir", default=None)
+    ap.add_argument("--subject", nargs=3, default=None, metavar=("MASS", "HEIGHT", "SEX"),
+                    help="another subject, with a typical observed gait (the qualitative check)")
+    ap.add_argument("--json", default=None, help="write the sweep result here")
+    a = ap.parse_args(argv)
+    if a.subject:
+        subject, observed = Subject(mass_kg=float(a.subject[0]), height_m=float(a.subject[1]), sex=a.subject[2]), None
+    else:
+        subject, observed = Subject(mass_kg=72.0, height_m=1.72, sex="male"), STUDY_SCI_GAIT
+    cache = a.cache_dir or tempfile.mkdtemp(prefix="kafo-validation-")
+    runner = make_runner(a.workers)
+    t0 = time.perf_counter()
+
+    def progress(event) -> None:
+        if event.kind == "finished":
+            print(f"  [{time.perf_counter() - t0:6.0f} s] {event.label}: {event.setting.status}", file=sys.stderr,
+                  flush=True)
+
+    try:
+        result = sweep(subject, grid={"k_a": a.ka}, mesh=a.mesh, symmetric=not a.no_symmetric, tolerance=a.tol,
+                       restarts=not a.no_restarts, runner=runner, store=ResultStore(Path(cache)), progress=progress,
+                       observed=observed)
+    finally:
+        runner.close()
+    wall = time.perf_counter() - t0
+    if a.json:
+        Path(a.json).write_text(json.dumps(result.model_dump(mode="json"), indent=1))
+    print(f"\n# {subject.sex}, {subject.mass_kg:g} kg, {subject.height_m:g} m; observed: "
+          f"{(observed or ObservedGait(source='typical gait')).source}; mesh {a.mesh}"
+          f"{'' if a.no_symmetric else ', symmetric'}, tol {a.tol:g}; wall {wall:.0f} s "
+          f"({time.strftime('%Y-%m-%d')})\n")
+    head = "| | stride m | cadence /min | clearance R cm | clearance L cm | hip ROM R deg | hip ROM L deg |"
+    print(head + "\n|---|---|---|---|---|---|---|")
+    print(_row("experiment, locked (study)", {n: EXPERIMENT[k] / u for k, n, u, _ in COLUMNS}))
+    print(_row("study's prediction, locked", {n: STUDY_LOCKED[k] / u for k, n, u, _ in COLUMNS}))
+    base = result.baseline
+    print(_row("ours, locked", base.measures.flat() if base.measures else None, base.intervals))
+    flexed = {}
+    for s in result.settings:
+        print(_row(f"ours, {s.label}", s.measures.flat() if s.measures else None, s.intervals))
+        if s.measures is not None and s.parameters is not None:
+            flexed[s.parameters["k_a"]] = s.measures.flat()
+    print(f"| study's sweep k_a 20-50 | {STUDY_SWEEP['stride']} | {STUDY_SWEEP['cadence']} | "
+          f"{STUDY_SWEEP['clear']} | | {STUDY_SWEEP['rom']} | |")
+    print("\nbound-limited measures (an active bound decides them):")
+    for s in [base, *result.settings]:
+        print(f"  {s.label}: {', '.join(s.bound_limited) or 'none'}; status {s.status}"
+              f"{'' if s.converged else ' (not converged)'}")
+    if base.measures is not None and flexed:
+        held = trends(base.measures.flat(), flexed)
+        print(f"\nstudy trends holding: {sum(held.values())} of {len(held)}")
+        for name, ok in held.items():
+            print(f"  [{'x' if ok else ' '}] {name}")
+    rec = result.recommendation
+    print(f"\nrecommendation: {rec.label} — {rec.reason}")
+    print(f"score intervals: {json.dumps(rec.score_intervals)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

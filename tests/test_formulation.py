@@ -1,0 +1,130 @@
+"""The formulation's physics and bookkeeping, without a solve: the cost is the quadrature of its integrand, each
+cost mode divides it by what it says, the active-bound report reads the bounds the vector is on, and the
+observed walk shapes the template."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from kafo_tuner.active_bounds import active_bounds, bound_limited
+from kafo_tuner.formulation import Formulation
+from kafo_tuner.observed import STUDY_SCI_GAIT, ObservedGait, default_observed
+from kafo_tuner.ocp import CrutchOCP, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.patterns import load_pattern
+from kafo_tuner.reference import get_reference, resample
+from kafo_tuner.template import gait_targets
+
+import casadi as ca
+
+PATTERN = load_pattern("four_point_alternating")
+
+
+@pytest.fixture(scope="module")
+def setting(sci_model):
+    """The stored reference on the coarse mesh and a problem per cost mode built around it."""
+    ref = get_reference(sci_model, PATTERN, log=lambda s: None, observed=STUDY_SCI_GAIT)
+    targets = gait_targets(sci_model, PATTERN, STUDY_SCI_GAIT)
+    mesh = build_mesh(PATTERN, targets.cycle_s, None, "coarse")
+    guess = resample(ref.guess, build_mesh(PATTERN, targets.cycle_s, None, ref.mesh), mesh)
+    bounds = default_bounds(sci_model, 34.0)
+    ocps = {mode: CrutchOCP(sci_model, ProblemSpec(mesh, None, bounds, targets.speed_m_s, targets.stride_m,
+                                                    cost_mode=mode, cycle_bounds_s=(0.8 * targets.cycle_s,
+                                                                                    1.2 * targets.cycle_s)))
+            for mode in ("integral", "per_distance", "mean")}
+    return ocps, guess, targets
+
+
+def _objective(ocp: CrutchOCP, x: np.ndarray) -> float:
+    return float(ca.Function("f", [ocp.x, ocp.p], [ocp.f])(x, ocp.p_value()))
+
+
+def test_the_integral_cost_is_the_trapezoidal_quadrature_of_its_integrand(setting, sci_model):
+    ocps, guess, targets = setting
+    ocp = ocps["integral"]
+    x = ocp.pack(guess)
+    sol = ocp.unpack(x)
+    t = ocp.mesh.node_times(sol.durations)
+    nodes = ocp.nodes
+    vals = np.array([np.array(nodes.eval(sol.q[k], sol.qd[k], sol.qdd[k], sol.tau[k], sol.grf[k])[9]).ravel()
+                     for k in range(len(t))])
+    S = ocp.scales
+    jerk = np.sum((sol.jerk[:, ocp.free] / S.jerk[ocp.free]) ** 2, axis=1) / len(ocp.free)
+    taud = np.sum((sol.taud / S.taud) ** 2, axis=1) / 25.0
+    mass_scale = sci_model.body_weight_n * sci_model.subject.height_m
+    integrand = {"angular_momentum": vals[:, 0] / ((0.02 * mass_scale) ** 2 / 9.81),
+                 "lumbar_power": vals[:, 1] / (0.01 * mass_scale) ** 2, "knee_torque": vals[:, 3] / 25.0 ** 2,
+                 "jerk": jerk, "torque_change": taud}
+    expected = sum(ocp.spec.cost[term] * np.trapezoid(integrand[term], t) for term in integrand)
+    span_ref = targets.stride_m / targets.speed_m_s
+    assert _objective(ocp, x) == pytest.approx(expected / span_ref, rel=1e-9)
+    contributions = ocp.term_contributions(x)
+    assert sum(contributions.values()) == pytest.approx(_objective(ocp, x), rel=1e-9)
+
+
+def test_each_cost_mode_divides_the_same_integral_by_what_it_names(setting):
+    ocps, guess, targets = setting
+    x = ocps["integral"].pack(guess)
+    sol = ocps["integral"].unpack(x)
+    T, stride = float(np.sum(sol.durations)), sol.stride_m
+    span_ref = targets.stride_m / targets.speed_m_s
+    integral = _objective(ocps["integral"], x) * span_ref
+    assert _objective(ocps["mean"], x) == pytest.approx(integral / T, rel=1e-9)
+    assert _objective(ocps["per_distance"], x) == pytest.approx(integral / (span_ref * stride / targets.stride_m),
+                                                                rel=1e-9)
+
+
+def test_active_bounds_report_the_stride_and_cycle_bounds_the_vector_is_on(setting):
+    ocps, guess, targets = setting
+    ocp = ocps["integral"]
+    x = ocp.pack(guess)
+    x[-1] = ocp.lbx[-1]  # stride on its lower bound
+    g = np.array(ca.Function("g", [ocp.x, ocp.p], [ocp.g])(x, ocp.p_value())).ravel()
+    found = {(e["name"], e["side"]) for e in active_bounds(ocp, x, g)}
+    assert ("stride", "lower") in found
+    assert "stride_length_m" in bound_limited(active_bounds(ocp, x, g))
+    x = ocp.pack(guess)
+    x[-1] = 0.5 * (ocp.lbx[-1] + ocp.ubx[-1])
+    g = np.array(ca.Function("g", [ocp.x, ocp.p], [ocp.g])(x, ocp.p_value())).ravel()
+    assert ("stride", "lower") not in {(e["name"], e["side"]) for e in active_bounds(ocp, x, g)}
+
+
+def test_bound_limited_maps_bounds_to_the_measures_they_decide():
+    active = [{"name": "cycle duration", "side": "upper"}, {"name": "q hip_flexion_l", "side": "lower"},
+              {"name": "mid swing height foot_r", "side": "lower"}, {"name": "tau hip_flexion_r", "side": "upper"}]
+    assert bound_limited(active) == ["cadence_steps_per_min", "foot_clearance_m.right", "hip_flexion_rom_deg.left"]
+
+
+def test_the_observed_walk_sets_the_templates_stride_cycle_and_hip_target(sci_model):
+    typical = gait_targets(sci_model, PATTERN)
+    shaped = gait_targets(sci_model, PATTERN, STUDY_SCI_GAIT)
+    assert shaped.stride_m == 0.51 and shaped.cycle_s == pytest.approx(120 / 30.23)
+    assert shaped.hip_rom_rad == pytest.approx((np.radians(58), np.radians(54)))
+    assert typical.hip_rom_rad is None and typical.stride_m == pytest.approx(0.29 * 1.72)
+    speed_only = gait_targets(sci_model, PATTERN, ObservedGait(walking_speed_m_s=0.2))
+    assert speed_only.speed_m_s == pytest.approx(0.2)
+
+
+def test_observed_gait_refuses_inconsistent_or_coerced_values():
+    with pytest.raises(ValidationError, match="disagrees"):
+        ObservedGait(walking_speed_m_s=0.5, stride_length_m=0.5, cadence_steps_per_min=30)
+    with pytest.raises(ValidationError):
+        ObservedGait(cadence_steps_per_min="30")
+    with pytest.raises(ValidationError, match="between 5 and 90"):
+        ObservedGait(hip_flexion_rom_deg=(120, 50))
+    assert ObservedGait(hip_flexion_rom_deg=[58, 54]).hip_flexion_rom_deg.left == 54
+
+
+def test_the_study_subjects_default_to_their_measured_walk(sci_subject):
+    assert default_observed(sci_subject) == STUDY_SCI_GAIT
+    assert default_observed(sci_subject.model_copy(update={"hip_capacity": 0.6})) == STUDY_SCI_GAIT
+    assert default_observed(sci_subject.model_copy(update={"mass_kg": 80.0})) is None
+
+
+def test_formulation_refuses_unknown_terms_and_all_zero_weights():
+    with pytest.raises(ValidationError, match="unknown cost terms"):
+        Formulation(cost={"elegance": 1.0})
+    with pytest.raises(ValidationError, match="at least one"):
+        Formulation(cost={"jerk": 0.0})
+
