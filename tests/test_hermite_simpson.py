@@ -32,6 +32,8 @@ def test_midpoints_are_collocation_points_and_pass_the_check(pred):
 
 def test_trapezoidal_solution_drifts_between_nodes_where_hermite_simpson_does_not(pred, sci_subject, kafo_cache):
     trapezoidal = cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))
-    assert trapezoidal.usable and trapezoidal.extra["collocation"] == "trapezoidal"
+    # converged and holding at its nodes; between them it is a preview (the check does not pass it there)
+    assert trapezoidal.converged and trapezoidal.extra["collocation"] == "trapezoidal"
+    assert all(f.startswith("between_nodes.") for f in trapezoidal.check["failed"]), trapezoidal.check["failed"]
     drift = trapezoidal.check["between_nodes"]["contact_mismatch_n"]
     assert drift > CHECK_LIMITS["contact_mismatch_n"] >= pred.check["between_nodes"]["contact_mismatch_n"]

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import pytest
 
-from kafo_tuner import KneeTrajectory, predict
+from corruptions import between_node_jolt, dropped_contact, perturbed_q, shifted_knee
+from kafo_tuner import KneeTrajectory, check_prediction, predict
 from kafo_tuner.solve import tolerance_options
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
@@ -73,3 +74,21 @@ def test_halving_the_interval_moves_no_measure_more_than_2_percent(name, request
     ours = (100 * m.foot_clearance_m.right, m.stride_length_m, m.cadence_steps_per_min, m.hip_flexion_rom_deg.right)
     for label, value, halved in zip(("clearance", "stride", "cadence", "hip ROM"), ours, HALVED[name]):
         assert value == pytest.approx(halved, rel=0.02), (label, value, halved)
+
+
+def test_passes_the_check_between_nodes_too_and_a_corrupted_copy_does_not(pred):
+    """The converged configuration holds the dynamics and contact forces between nodes within the body-weight
+    bounds (check.py, BETWEEN_NODE_LIMITS): usable. Each corrupted copy of it fails the check recomputed from its
+    arrays: a hip angle moved at one node, the right foot's ground reaction dropped, the knee one node late, the
+    motion between two nodes made to need half the body weight more."""
+    assert pred.check["passed"] and pred.usable, pred.check["failed"]
+    assert check_prediction(pred)["passed"]
+    corrupted = [perturbed_q(pred), dropped_contact(pred), between_node_jolt(pred)]
+    if pred.knee is not None:
+        corrupted.append(shifted_knee(pred))
+    for bad in corrupted:
+        check = check_prediction(bad)
+        assert not check["passed"] and check["failed"]
+    jolt = check_prediction(between_node_jolt(pred, 0.5))  # the nodes untouched: it fails between them only
+    assert "between_nodes.pelvis_force_bw" in jolt["failed"] and all(f.startswith("between_nodes.") for f in jolt["failed"])
+    assert abs(jolt["between_nodes"]["pelvis_force_bw"] - 0.5) <= pred.check["between_nodes"]["pelvis_force_bw"] + 1e-6

@@ -260,15 +260,23 @@ def test_sweep_solves_baseline_then_setting_and_reports_invalid(small_sweep):
 
 @pytest.mark.slow  # real solves through the service: slow tier
 @needs_engine
-def test_sweep_reports_measures_changes_motor_and_recommendation(small_sweep):
+def test_sweep_reports_measures_changes_motor_and_recommendation(small_sweep, kafo_cache):
     result, _ = small_sweep
     base, s = result.baseline, result.settings[0]
     assert 0.0 < s.measures.stride_length_m < 1.5 and 10 < s.measures.cadence_steps_per_min < 80
     change = s.change["stride_length_m"]["absolute"]
     assert change == pytest.approx(s.measures.stride_length_m - base.measures.stride_length_m)
     assert s.knee_peak_torque_nm <= s.knee_torque_limit_nm + 1e-6 and s.knee_torque_limit_nm == 34.0
-    assert result.recommendation.rule and result.recommendation.reason
-    assert result.recommendation.label in ("locked", s.label)
+    rec = result.recommendation
+    assert rec.rule and rec.reason
+    # the one setting is recommended exactly when the rule's score says so; a setting whose prediction fails the
+    # independent check (on the coarse preview, between nodes) carries that warning and is never recommended
+    stored = ResultStore(kafo_cache).load_prediction(s.prediction_id)
+    assert any(w.code == "check_failed" for w in s.warnings) == (not stored.check["passed"])
+    if not stored.usable:
+        assert rec.label != s.label and s.label in rec.ineligible
+    else:
+        assert rec.label == (s.label if rec.scores[s.label] > 0 else "locked"), rec
     rows = csv_rows(result)
     assert [r["label"] for r in rows] == ["locked", s.label, result.settings[1].label]
 
@@ -371,7 +379,10 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
         assert sum(r.kept for r in result.starts) == 1
         usable = [r for r in result.starts if r.usable]
         kept = next(r for r in result.starts if r.kept)
-        assert kept.usable and kept.objective == min(r.objective for r in usable)
+        if usable:
+            assert kept.usable and kept.objective == min(r.objective for r in usable)
+        else:  # the coarse preview fails the check between nodes: no start is usable, keep_best keeps the first
+            assert kept is result.starts[0] and all(r.converged for r in result.starts)
         # the first start is the single-start sweep's own solve: restarting never ends higher than it
         assert result.starts[0].objective == pytest.approx(
             store.load_prediction(single.prediction_id).extra["objective"], rel=1e-12)
@@ -480,7 +491,7 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
     # the second solve is the solve from the locked knee: the single-start sweep's k_a 30 (same start, same solver)
     assert again_from.objective == pytest.approx(
         shared.load_prediction(first.settings[0].prediction_id).extra["objective"], rel=1e-9)
-    assert s30.measures == again_from.measures and again_from.usable
+    assert s30.measures == again_from.measures and again_from.converged  # (usable: not on the coarse preview)
     # progress: the extra solve raises the total when it starts, and every solve is counted once
     finished = [e for e in events if e.kind == "finished"]
     assert [e.done for e in finished] == [1, 2, 3, 4] and [e.total for e in finished] == [3, 3, 4, 4]
