@@ -2,7 +2,9 @@
 
 Fills the form as a physiotherapist would (with an inline error on the way), follows the progress
 bar, and checks the dashboard: recommendation and rule, measures, warnings, one setting's figures
-with the 3D stick figure. Screenshots go to test-artifacts/ (gitignored).
+with the 3D stick figure. Against a service with a token: the token prompt, a cancelled sweep (no
+recommendation), a reopened job filling the form, the recent list, drop-downs that fit their text,
+and Swagger UI without a CDN. Screenshots go to test-artifacts/ (gitignored).
 """
 
 from __future__ import annotations
@@ -153,3 +155,102 @@ def test_sweep_from_the_form_to_the_dashboard(server, page):
     assert all(u.startswith(server.url) or u.startswith(("data:", "blob:")) for u in page.requests), \
         [u for u in page.requests if not u.startswith(server.url)]
     assert not page.errors, page.errors
+
+
+# ----------------------------------------------------------------------------- a service with a token (no solve)
+
+TOKEN = "web-token-0123456789abcdef"
+SCI = {"mass_kg": 64.5, "height_m": 1.68, "sex": "female", "hip_capacity": 0.7}
+
+
+@pytest.fixture(scope="module")
+def token_server(tmp_path_factory):
+    """A service with a token and no workers: jobs are made here and finished by the test (no solve)."""
+    tmp = tmp_path_factory.mktemp("web-token")
+    env = {"KAFO_DATABASE_URL": f"sqlite:///{tmp / 'jobs.db'}", "KAFO_CACHE_DIR": str(tmp / "cache"),
+           "KAFO_WORKERS": "0", "KAFO_API_TOKEN": TOKEN}
+    with running_server(env, log=tmp / "serve.log") as srv:
+        srv.database_url = env["KAFO_DATABASE_URL"]  # type: ignore[attr-defined]
+        srv.cache = tmp / "cache"  # type: ignore[attr-defined]
+        yield srv
+
+
+def _cancelled_job(server) -> str:
+    """A sweep cancelled after its locked knee, as the service stores it (the result of a stopped sweep)."""
+    from api.jobs import JobStore
+    from kafo_tuner import Device, Subject
+    from kafo_tuner.results_store import ResultStore
+    from kafo_tuner.sweep import SweepGrid, sweep
+
+    body = {"subject": SCI, "device": {"knee_motor_peak_torque_nm": 30.0},
+            "grid": {"k_a": [25, 35, 45], "t_c": [0.6]}, "mesh": "coarse"}
+    r = httpx.post(f"{server.url}/v1/sweeps", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    result = sweep(Subject(**SCI), Device(knee_motor_peak_torque_nm=30.0), SweepGrid(k_a=[25, 35, 45], t_c=[0.6]),
+                   mesh="coarse", store=ResultStore(server.cache), should_stop=lambda: True).model_dump(mode="json")
+    result["recommendation"]["label"] = "locked"  # what a cancelled sweep used to be shown as recommending
+    store = JobStore(server.database_url)
+    claimed = store.claim("web-test", 30)
+    assert claimed is not None and claimed.id == job_id
+    store.finish(job_id, "web-test", "cancelled", result=result, error="cancelled on request")
+    store.engine.dispose()
+    return job_id
+
+
+def test_token_prompt_cancelled_sweep_and_reopened_job(token_server, page):
+    page.requests.clear()
+    job_id = _cancelled_job(token_server)
+    assert httpx.get(f"{token_server.url}/v1/sweeps").status_code == 401
+    page.goto(f"{token_server.url}/?job={job_id}")
+    page.locator("#token-dialog").wait_for(state="visible")  # asked once
+    page.fill("#token-input", TOKEN)
+    page.click("#token-submit")
+    page.locator("#token-dialog").wait_for(state="hidden")
+    # the reopened job fills the form from its request
+    page.wait_for_function("() => document.getElementById('mass_kg').value === '64.5'")
+    assert page.input_value("#height_m") == "1.68" and page.input_value("#sex") == "female"
+    assert page.input_value("#hip_capacity") == "70" and page.input_value("#motor_limit") == "30"
+    assert (page.input_value("#ka_from"), page.input_value("#ka_to"), page.input_value("#ka_step")) == ("25", "45", "10")
+    assert page.input_value("#t_c") == "0.6" and page.input_value("#mesh") == "coarse"
+    # cancelled: it says so, and recommends nothing
+    page.locator("#progress-text").filter(has_text="cancelled").wait_for()
+    title = page.locator("#rec-title")
+    title.wait_for()
+    assert title.inner_text() == "Cancelled: no recommendation"
+    assert "Recommended" not in page.locator("#recommendation").inner_text()
+    assert page.locator("#settings-table tr.recommended").count() == 0  # no row marked as the recommendation
+    box = page.evaluate("() => { const r = document.getElementById('progress-box').getBoundingClientRect();"
+                        " return [r.top, r.bottom, window.innerHeight]; }")
+    assert 0 <= box[0] and box[1] <= box[2], box  # the progress box was scrolled into view
+    # recent predictions: the owner's jobs, with subject and settings
+    recent = page.locator("#recent-list li").first
+    recent.wait_for()
+    text = recent.inner_text()
+    assert "64.5 kg, 1.68 m, female" in text and "k_a 25°, 35°, 45°" in text and "t_c 0.6 s" in text
+    assert "cancelled" in text
+    # the token is kept for the session: a reload does not ask again
+    page.reload()
+    page.locator("#recent-list li a").first.wait_for()
+    assert not page.locator("#token-dialog").is_visible()
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "web-cancelled-reopened.png"), full_page=True)
+    assert not page.errors, page.errors
+
+
+def test_drop_downs_fit_their_text_and_the_page_works_offline(token_server, page):
+    page.requests.clear()
+    page.goto(f"{token_server.url}/")
+    for sel in ("#mesh", "#pattern", "#sex"):
+        fits = page.evaluate("""(sel) => {
+            const el = document.querySelector(sel), cs = getComputedStyle(el);
+            const ctx = document.createElement('canvas').getContext('2d'); ctx.font = cs.font;
+            const room = el.clientWidth - parseFloat(cs.paddingLeft) - parseFloat(cs.paddingRight) - 16;
+            return [...el.options].map(o => [o.text, ctx.measureText(o.text).width <= room]); }""", sel)
+        assert all(ok for _, ok in fits), (sel, fits)
+    assert page.locator("#mesh-hint").inner_text().startswith("A sweep of four settings")
+    assert httpx.get(f"{token_server.url}/favicon.ico").status_code == 200
+    page.goto(f"{token_server.url}/docs")
+    page.locator(".swagger-ui .info").wait_for()
+    assert all(u.startswith(token_server.url) or u.startswith(("data:", "blob:")) for u in page.requests), \
+        [u for u in page.requests if not u.startswith(token_server.url)]

@@ -274,10 +274,10 @@ function renderWarnings(res) {
   $("warnings").innerHTML = items.length ? `<ul class="warnings">${items.join("")}</ul>` : "<p>No warnings.</p>";
 }
 
-function renderTable(res) {
+function renderTable(res, cancelled = false) {
   const rows = [res.baseline, ...res.settings].map((s) => {
     const m = s.measures; const score = res.recommendation.scores[s.label];
-    const cls = s.label === res.recommendation.label ? ' class="recommended"' : "";
+    const cls = !cancelled && s.label === res.recommendation.label ? ' class="recommended"' : "";
     return `<tr${cls}><td>${esc(s.label)}</td><td>${esc(s.status)}</td>`
       + (m ? `<td>${fmt(m.foot_clearance_m.right, 1, 100)} / ${fmt(m.foot_clearance_m.left, 1, 100)}</td><td>${fmt(m.stride_length_m, 3)}</td>`
         + `<td>${fmt(m.cadence_steps_per_min, 1)}</td><td>${fmt(m.hip_flexion_rom_deg.right, 1)} / ${fmt(m.hip_flexion_rom_deg.left, 1)}</td>`
@@ -312,7 +312,8 @@ function renderStarts(res) {
 async function showDashboard(id, res, job) {
   state.result = res;
   $("dashboard").hidden = false;
-  renderRecommendation(res, job); renderWarnings(res); renderTable(res); renderStarts(res);
+  const cancelled = Boolean(job && job.status === "cancelled");
+  renderRecommendation(res, job); renderWarnings(res); renderTable(res, cancelled); renderStarts(res);
   try {
     const r = await api(`/v1/sweeps/${id}/figures`);
     if (r.ok) {
@@ -327,7 +328,7 @@ async function showDashboard(id, res, job) {
     const opt = document.createElement("option");
     opt.value = s.index === null ? "baseline" : String(s.index);
     opt.textContent = s.label === "locked" ? "locked knee" : s.label;
-    if (s.label === res.recommendation.label) opt.selected = true;
+    if (!cancelled && s.label === res.recommendation.label) opt.selected = true;
     pick.appendChild(opt);
   }
   await showSetting();
