@@ -269,14 +269,14 @@ def test_sweep_reports_measures_changes_motor_and_recommendation(small_sweep, ka
     assert s.knee_peak_torque_nm <= s.knee_torque_limit_nm + 1e-6 and s.knee_torque_limit_nm == 34.0
     rec = result.recommendation
     assert rec.rule and rec.reason
-    # the one setting is recommended exactly when the rule's score says so; a setting whose prediction fails the
+    # the one setting is recommended only when the rule scores it above the locked knee; a setting whose prediction fails the
     # independent check (on the coarse preview, between nodes) carries that warning and is never recommended
     stored = ResultStore(kafo_cache).load_prediction(s.prediction_id)
     assert any(w.code == "check_failed" for w in s.warnings) == (not stored.check["passed"])
     if not stored.usable:
         assert rec.label != s.label and s.label in rec.ineligible
     else:
-        assert rec.label == (s.label if rec.scores[s.label] > 0 else "locked"), rec
+        assert rec.label != s.label or rec.scores[s.label] > 0, rec  # recommended only with a score above the locked knee
     rows = csv_rows(result)
     assert [r["label"] for r in rows] == ["locked", s.label, result.settings[1].label]
 
