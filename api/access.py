@@ -99,9 +99,10 @@ def match_token(tokens: dict[str, str], presented: str) -> str | None:
     return found
 
 
-def current_client(request: Request,
-                   credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> str:
-    """The calling client's name; 401 without a valid bearer token when tokens are configured."""
+async def current_client(request: Request,
+                         credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> str:
+    """The calling client's name; 401 without a valid bearer token when tokens are configured (async: no
+    thread-pool hop for a hash and a compare)."""
     tokens: dict[str, str] = request.app.state.settings.tokens
     if not tokens:
         return DEFAULT_CLIENT

@@ -87,7 +87,7 @@ class Settings:
             concurrent_jobs=_int_env("KAFO_CONCURRENT_JOBS", 1, minimum=1),
             lease_s=_float_env("KAFO_JOB_LEASE_S", 30.0),
             tokens=tokens_from_env(),
-            allowed_hosts=hosts or ("localhost", "127.0.0.1", "::1"),
+            allowed_hosts=hosts or ("localhost", "127.0.0.1", "[::1]"),
             max_active_jobs=_int_env("KAFO_MAX_ACTIVE_JOBS", 4, minimum=1),
             max_body_bytes=_int_env("KAFO_MAX_BODY_BYTES", 64 * 1024, minimum=1024),
             retention_days=_optional_float_env("KAFO_RETENTION_DAYS"),

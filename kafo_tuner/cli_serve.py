@@ -68,7 +68,7 @@ def default_allowed_hosts(host: str) -> tuple[str, ...]:
     """Loopback names, plus beyond loopback the bound address and this machine's names."""
     from api.access import is_loopback
 
-    names = ["localhost", "127.0.0.1", "::1"]
+    names = ["localhost", "127.0.0.1", "[::1]"]
     if not is_loopback(host):
         if host not in ("0.0.0.0", "::", ""):
             names.append(host)
