@@ -362,3 +362,26 @@ def test_token_command_prints_a_token_and_its_line(tmp_path):
     line = r.stdout.strip().splitlines()[-1]
     (tmp_path / "tokens").write_text(line + "\n")
     assert match_token(load_token_file(tmp_path / "tokens"), token) == "ward-3"
+
+
+def test_figures_are_drawn_once_for_concurrent_requests(tmp_path):
+    import threading
+    import time as _time
+
+    from api.figure_store import FigureStore
+
+    figures, calls, got = FigureStore(tmp_path), [], []
+
+    def make() -> dict:
+        calls.append(1)
+        _time.sleep(0.3)
+        return {"joint_angles": {"data": [], "layout": {"title": "x"}}}
+
+    key = FigureStore.prediction_key("ab" * 32, "k_a=30 deg")
+    threads = [threading.Thread(target=lambda: got.append(figures.get_or_make(key, make))) for _ in range(10)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 1 and len(got) == 10 and all(g == got[0] for g in got)
+    assert FigureStore(tmp_path).get_or_make(key, make) == got[0] and len(calls) == 1  # read back from the store
