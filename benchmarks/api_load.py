@@ -35,11 +35,11 @@ MAX_SECONDS = 300.0
 
 
 def percentiles(values: list[float]) -> str:
-    """p50 / p90 / p99 / max in milliseconds."""
+    """p50 / p95 / p99 / max in milliseconds."""
     if not values:
         return "no samples"
     q = statistics.quantiles(values, n=100, method="inclusive")
-    return (f"p50 {1000 * q[49]:7.1f} ms  p90 {1000 * q[89]:7.1f} ms  p99 {1000 * q[98]:7.1f} ms  "
+    return (f"p50 {1000 * q[49]:7.1f} ms  p95 {1000 * q[94]:7.1f} ms  p99 {1000 * q[98]:7.1f} ms  "
             f"max {1000 * max(values):7.1f} ms  (n={len(values)})")
 
 
