@@ -182,6 +182,10 @@ def test_health_and_openapi(api_only):
     assert "pattern" in schemas["SweepRequest"]["properties"]
     assert schemas["SweepRequest"]["properties"]["mesh"]["enum"] == list(MESHES) == h["meshes"]  # one list everywhere
     assert api_only.get("/").status_code == 200 and api_only.get("/static/plotly.min.js").status_code == 200
+    assert h["auth"] == "open" and api_only.get("/favicon.ico").status_code == 200
+    docs = api_only.get("/docs").text  # Swagger UI from the installed package, not a CDN
+    assert "/static/swagger-ui/swagger-ui-bundle.js" in docs and "cdn" not in docs.lower()
+    assert api_only.get("/static/swagger-ui/swagger-ui-bundle.js").status_code == 200
 
 
 # ----------------------------------------------------------------------------- real predictions
