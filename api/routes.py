@@ -46,9 +46,10 @@ HOST = {400: {"description": "The Host header is not one of the service's names 
 
 router = APIRouter(prefix="/v1", responses={**HOST, **INVALID})
 jobs_router = APIRouter(dependencies=[Depends(current_client)], responses={**AUTH})
-JobId = Annotated[str, PathParam(description="Job id returned by POST /v1/sweeps.",
+JobId = Annotated[str, PathParam(description="Job id returned by POST /v1/sweeps.", max_length=64,
                                  examples=["3f1c0a9e-8d1b-4f5e-9a43-0c2b8e7d6f10"])]
 Label = Annotated[str, PathParam(description="'baseline' (locked knee) or the setting's grid index (0, 1, ...).",
+                                 max_length=16,
                                  examples=["baseline", "0"])]
 
 SWEEP_EXAMPLES = {
