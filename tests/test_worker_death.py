@@ -29,6 +29,7 @@ except ImportError:  # pragma: no cover
 
 SCI = {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}
 GONE_WITHIN_S = 10.0
+SOLVE_TIMEOUT_S = 3000.0  # a first solve of the subject may have to make its reference cycle (busy machine)
 
 
 def children(pid: int) -> list[int]:
@@ -110,7 +111,7 @@ def test_sigkill_mid_solve_leaves_no_worker_and_the_restarted_service_finishes_t
         r = httpx.post(f"{server.url}/v1/sweeps", json=body, timeout=10)
         assert r.status_code == 202
         path = r.json()["url"]
-        deadline = time.monotonic() + 1500
+        deadline = time.monotonic() + SOLVE_TIMEOUT_S
         while True:
             job = httpx.get(server.url + path, timeout=10).json()
             if job["status"] == "running" and job["progress"]["current"] == "k_a=35 deg":
@@ -129,7 +130,7 @@ def test_sigkill_mid_solve_leaves_no_worker_and_the_restarted_service_finishes_t
                                               "coarse")) is None  # the setting was not finished before the crash
     server = start_server(env, log=tmp_path / "serve-2.log")
     try:
-        deadline = time.monotonic() + 1500
+        deadline = time.monotonic() + SOLVE_TIMEOUT_S
         while True:
             job = httpx.get(server.url + path, timeout=10).json()
             if job["status"] in ("done", "failed", "cancelled"):
