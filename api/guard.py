@@ -80,7 +80,7 @@ class RequestGuard:
                 await _answer(send, 204, None, {"Allow": allow})
                 return
             if method not in allowed:
-                await _answer(send, 405, f"{method} is not allowed here; allowed: {allow}", {"Allow": allow})
+                await _answer(send, 405, f"{method[:16]} is not allowed here; allowed: {allow}", {"Allow": allow})
                 return
         headers = Headers(scope=scope)
         if method in UNSAFE and self._cross_origin(headers, scope):
