@@ -49,26 +49,26 @@ class FigureStore:
     def _path(self, key: str) -> Path:
         return self.root / f"{key}-{_drawing_version()}.json.gz"
 
-    def _read(self, path: Path) -> Figures | None:
+    def _read(self, path: Path) -> bytes | None:
         try:
-            with gzip.open(path, "rt", encoding="utf-8") as fh:
-                return json.load(fh)
-        except (OSError, EOFError, json.JSONDecodeError):
+            with gzip.open(path, "rb") as fh:
+                return fh.read()
+        except (OSError, EOFError):
             return None
 
-    def _write(self, path: Path, figures: Figures) -> None:
+    def _write(self, path: Path, data: bytes) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".fig-", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=5) as gz:
-                gz.write(json.dumps(figures, separators=(",", ":")).encode("utf-8"))
+                gz.write(data)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
 
-    def get_or_make(self, key: str, make: Callable[[], Figures]) -> Figures:
-        """The stored figures of ``key``, made (once, whoever asks meanwhile) if absent."""
+    def get_or_make_json(self, key: str, make: Callable[[], Figures]) -> bytes:
+        """The stored figures of ``key`` as JSON bytes, made (once, whoever asks meanwhile) if absent."""
         path = self._path(key)
         found = self._read(path)
         if found is not None:
@@ -78,11 +78,19 @@ class FigureStore:
         with lock:
             found = self._read(path)
             if found is None:
-                found = make()
+                found = json.dumps(make(), separators=(",", ":"), allow_nan=False).encode("utf-8")
                 self._write(path, found)
         with self._guard:
             self._locks.pop(key, None)
         return found
+
+    def get_or_make(self, key: str, make: Callable[[], Figures]) -> Figures:
+        """The stored figures of ``key``, made if absent (``get_or_make_json`` parsed)."""
+        return json.loads(self.get_or_make_json(key, make))
+
+    def response_body(self, key: str, make: Callable[[], Figures]) -> bytes:
+        """``{"figures": ...}`` for ``key``, without parsing the stored JSON."""
+        return b'{"figures":' + self.get_or_make_json(key, make) + b"}"
 
     def discard_job(self, job_id: str) -> None:
         """Remove a sweep's overview figures."""

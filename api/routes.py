@@ -229,8 +229,7 @@ def sweep_figures(request: Request, job_id: JobId, client: Client) -> Response:
 
         return {k: figure_json(v) for k, v in summary_figures(result).items()}
 
-    key = FigureStore.job_key(job)
-    return JSONResponse({"figures": _figures(request).get_or_make(key, make)})
+    return Response(_figures(request).response_body(FigureStore.job_key(job), make), media_type="application/json")
 
 
 @jobs_router.get("/sweeps/{job_id}/predictions/{label}/figures", response_model=FigureSet, tags=["results"],
@@ -251,7 +250,7 @@ def prediction_figures(request: Request, job_id: JobId, label: Label, client: Cl
         return {k: figure_json(v) for k, v in build(pred, model, setting.label).items()}
 
     key = FigureStore.prediction_key(setting.prediction_id, setting.label)
-    return JSONResponse({"figures": _figures(request).get_or_make(key, make)})
+    return Response(_figures(request).response_body(key, make), media_type="application/json")
 
 
 MEDIA = {"json": "application/json", "mot": "text/plain", "sto": "text/plain"}
