@@ -14,7 +14,7 @@ import pytest
 from corruptions import between_node_jolt, copy_of, dropped_contact, perturbed_q, shifted_knee
 from kafo_tuner import KneeTrajectory, check_prediction, contact
 from kafo_tuner.check import BETWEEN_NODE_LIMITS, CHECK_LIMITS, check_trajectory, midpoints
-from kafo_tuner.ocp import N_GRF, Guess, hermite_midpoints
+from kafo_tuner.ocp import N_GRF, hermite_midpoints
 from kafo_tuner.patterns import CONTACTS
 from kafo_tuner.predict import _guess_of
 from kafo_tuner.results_store import ResultStore, cached_predict
