@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .measures import SWING_EDGE_FRACTION
 from .ocp import CrutchOCP
 
 # inequality rows (``RowBlock.label`` prefixes) whose activity says something about the gait; the tolerance
@@ -69,32 +70,62 @@ def active_bounds(ocp: CrutchOCP, x: np.ndarray, g: np.ndarray) -> list[dict[str
     i = len(x) - 1
     for side in _sides(x[i], ocp.lbx[i], ocp.ubx[i]):
         note("stride", side, x[i], ocp.lbx[i] if side == "lower" else ocp.ubx[i])
+    times = ocp.mesh.node_times(x[tail:tail + nseg])
     for blk in ocp.row_blocks:
         if not blk.label.startswith(_ROW_LABELS):
             continue
+        foot = "swing height foot" in blk.label
+        middle = _mid_swing_columns(ocp, blk, times) if foot else set()
         for r in range(blk.start, blk.stop):
             for side in _sides(g[r], ocp.lbg[r], ocp.ubg[r]):
-                note(blk.label, side, g[r], ocp.lbg[r] if side == "lower" else ocp.ubg[r])
+                col, row = divmod(r - blk.start, blk.rows)
+                # a foot's height rows: its sole units, then the toe (the point clearance is measured at), the heel
+                toe = foot and row == blk.rows - 2
+                name = blk.label + ((" (mid-swing toe)" if toe else " (mid-swing)") if col in middle else "")
+                note(name, side, g[r], ocp.lbg[r] if side == "lower" else ocp.ubg[r])
     return sorted(found.values(), key=lambda e: (e["name"], e["side"]))
+
+
+def _mid_swing_columns(ocp: CrutchOCP, blk, times: np.ndarray) -> set[int]:
+    """Columns of a swing-height block that lie in the middle of their swing, where clearance is measured
+    (``measures.SWING_EDGE_FRACTION`` left out at each end): at the swing's edges the foot is on the ground."""
+    contact = blk.label.split()[-1]
+    on = ocp.spec.mesh.node_stance(contact)[:ocp.N + 1]
+    t_col = [times[k] if blk.index == "node" else 0.5 * (times[k] + times[k + 1]) for k in blk.at]
+    out = set()
+    k = 0
+    while k < ocp.N:  # swing runs: intervals off the ground
+        if on[k]:
+            k += 1
+            continue
+        j = k
+        while j < ocp.N and not on[j]:
+            j += 1
+        t_a, t_b = times[k], times[j]
+        lo, hi = t_a + SWING_EDGE_FRACTION * (t_b - t_a), t_b - SWING_EDGE_FRACTION * (t_b - t_a)
+        out |= {c for c, t in enumerate(t_col) if lo <= t <= hi}
+        k = j
+    return out
 
 
 def bound_limited(active: list[dict[str, Any]]) -> list[str]:
     """The measures (``ClinicalMeasures.flat`` names) that an active bound decides.
 
-    Stride: its own bounds or the speed bound. Cadence: the cycle-duration or speed bound, or a free phase
-    duration on its bound. Hip flexion ROM: that hip's flexion range. Foot clearance: that foot's minimum
-    swing height. Torque bounds (motor, hip capacity) are the patient's and the device's limits, reported
+    Stride: its own bounds or the speed bound. Cadence: the cycle-duration or speed bound (a phase on its
+    duration bound fixes a relative duration, not the cycle's). Hip flexion ROM: that hip's flexion range. Foot
+    clearance: that foot's toe on the minimum swing height in mid-swing (the heel there leaves the toe's height
+    free). Torque bounds (motor, hip capacity) are the patient's and the device's limits, reported
     in ``active`` but not counted here: they are part of what the model predicts."""
     out: set[str] = set()
     for e in active:
         name = e["name"]
         if name in ("stride", "speed"):
             out.add("stride_length_m")
-        if name in ("cycle duration", "speed") or name.startswith("duration "):
+        if name in ("cycle duration", "speed"):
             out.add("cadence_steps_per_min")
         for side, s in (("right", "r"), ("left", "l")):
             if name == f"q hip_flexion_{s}":
                 out.add(f"hip_flexion_rom_deg.{side}")
-            if name.endswith(f"swing height foot_{s}"):
+            if name.endswith(f"swing height foot_{s} (mid-swing toe)"):
                 out.add(f"foot_clearance_m.{side}")
     return sorted(out)

@@ -42,8 +42,13 @@ LUMBAR = ("lumbar_extension", "lumbar_bending", "lumbar_rotation")
 
 COST_TERMS = ("angular_momentum", "lumbar_power", "joint_power", "knee_torque",
               "jerk", "torque_change", "track_torques", "track_upper_limbs", "track_all")
-DEFAULT_COST = {"lumbar_power": 1.0, "angular_momentum": 1.0, "knee_torque": 1.0,
-                "jerk": 0.01, "torque_change": 0.01}
+# the study's chosen function (seed 004, Results): lumbar power, angular momentum, knee torque, 0.01 regularisation
+STUDY_COST = {"lumbar_power": 1.0, "angular_momentum": 1.0, "knee_torque": 1.0, "jerk": 0.01, "torque_change": 0.01}
+# the default adds the study's tracking terms (Table 1, J_track: hip-flexion and lumbar torques, upper-limb angles
+# against the patient's reference) at 0.1: without them the locked knee of the study's SCI subject shrank to 11 deg
+# hip ROM with stride and speed on their lower bounds (angular momentum 91 % of the objective); with them it kept
+# 40 deg and stride and cadence inside their bounds (docs/validation.md)
+DEFAULT_COST = {**STUDY_COST, "track_torques": 0.1, "track_upper_limbs": 0.1}
 # how the cost integral is normalised: "integral" (the study's Eq. 2), "per_distance" (integral / stride),
 # "mean" (integral / the free cycle duration); each also divided by a constant so the objective is order one
 COST_MODES = ("integral", "per_distance", "mean")
@@ -474,7 +479,7 @@ class ProblemSpec:
     bounds: Bounds
     speed_ref_m_s: float
     stride_ref_m: float
-    cost: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_COST))
+    cost: dict[str, float] = field(default_factory=lambda: dict(STUDY_COST))  # tracking terms need targets
     q_track: np.ndarray | None = None     # (N+1, 31) tracking targets
     tau_track: np.ndarray | None = None   # (N+1, 25)
     track_weights: np.ndarray | None = None  # (31,) for track_all
@@ -824,8 +829,9 @@ class CrutchOCP:
         with_mid = self.hs or self.constant_rates
         knee_mid = (np.vstack([self.knees_mid[k][row] for row in range(3) for k in KNEES]) if with_mid
                     else np.zeros((6, 0)))
-        qt = self.spec.q_track.T if self.spec.q_track is not None else np.zeros((31, N + 1))
-        tt = self.spec.tau_track.T if self.spec.tau_track is not None else np.zeros((25, N + 1))
+        # tracking targets of the span solved (a half-cycle problem tracks the first half of a whole-cycle target)
+        qt = self.spec.q_track[:N + 1].T if self.spec.q_track is not None else np.zeros((31, N + 1))
+        tt = self.spec.tau_track[:N + 1].T if self.spec.tau_track is not None else np.zeros((25, N + 1))
         w = [self.spec.cost[t] for t in self.term_names]
         sc = [self.term_scales[t] for t in self.term_names]
         return np.concatenate([knee.ravel(order="F"), knee_mid.ravel(order="F"), qt.ravel(order="F"),

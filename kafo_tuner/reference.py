@@ -29,6 +29,7 @@ from .template import balanced_guess, gait_targets, inverse_kinematics
 
 REFERENCE_MESH = "coarse"  # the reference is resampled onto the prediction mesh; coarse keeps first use to minutes
 TRACK_COST = {"track_all": 1.0, "jerk": 0.01, "torque_change": 0.01}
+PROGRESS_EVERY = 50  # iterations between progress lines of a tracking stage
 HOMOTOPY = ((50.0, 50.0, 5.0), (1.0, 2.0, 0.5))  # (pelvis residual N|Nm, contact tolerance N, torque tolerance N m)
 
 
@@ -149,8 +150,13 @@ def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = 
                            cost_mode="mean")
         ocp = CrutchOCP(model, spec, nodes)
         x0 = ocp.pack(guess) if x is None else x
-        out = solve_ocp(ocp, x0)
         stage = f"tracking (residual {residual:g}, contact {contact_tol:g} N)"
+
+        def progress(iteration: int, info: dict, stage: str = stage) -> None:
+            if iteration % PROGRESS_EVERY == 0:
+                log(f"reference: {stage}: iteration {iteration}, objective {info['objective']:.4g}")
+
+        out = solve_ocp(ocp, x0, progress=progress)
         stages.append({"stage": stage, "converged": out.converged, "status": out.status,
                        "iterations": out.iterations, "solve_time_s": out.solve_time_s})
         log(f"reference: {stage}: {out.status} in {out.iterations} iterations, {out.solve_time_s:.1f} s")

@@ -48,10 +48,10 @@ class GaitTargets:
         return self.foot_lift_per_side_m[0 if side == "r" else 1]
 
 
-# the template lifts a foot as lift * sin^2(pi s) over its swing (s from 0 to 1); clearance is measured over
-# the middle of the swing, whose edges (s = 0.2, 0.8) are at sin^2(0.2 pi) = 0.345 of the lift
-_MID_SWING_LIFT_FRACTION = float(np.sin(0.2 * np.pi) ** 2)
-_MIN_FOOT_LIFT_M = 0.03
+# clearance (toe, mid-swing) per metre of the template's sole lift: measured on the default SCI subject's
+# template, whose 5 cm lift gave 3.0 cm clearance (the foot pitches and the toe is not the lowest sole point)
+_CLEARANCE_PER_LIFT = 0.6
+_MIN_FOOT_LIFT_M = 0.02
 
 
 def gait_targets(model: CrutchModel, pattern: CrutchPattern, observed: ObservedGait | None = None) -> GaitTargets:
@@ -65,7 +65,7 @@ def gait_targets(model: CrutchModel, pattern: CrutchPattern, observed: ObservedG
         cycle, stride = observed.cycle_s(cycle), observed.stride_m(stride, cycle)
         if observed.foot_clearance_m is not None:
             c = observed.foot_clearance_m
-            lift = tuple(max(v / _MID_SWING_LIFT_FRACTION, _MIN_FOOT_LIFT_M) for v in (c.right, c.left))
+            lift = tuple(max(v / _CLEARANCE_PER_LIFT, _MIN_FOOT_LIFT_M) for v in (c.right, c.left))
         if observed.hip_flexion_rom_deg is not None:
             h = observed.hip_flexion_rom_deg
             rom = (float(np.radians(h.right)), float(np.radians(h.left)))
@@ -181,7 +181,9 @@ def inverse_kinematics(model: CrutchModel, mesh: Mesh, targets: GaitTargets, tim
                "iterations": int(stats["iter_count"]), "cost": float(sol["f"])}
 
 
-HIP_ROM_WEIGHT = 5.0  # per node and rad^2: below the contact targets' (100 per m^2, 1000 on sole height)
+# per node and rad^2, below the contact targets' (100 per m^2, 1000 on sole height); on the study's SCI subject
+# 1.0 brought the template's hip ROM from 21 to 37 deg (target 58) without moving the feet off their paths
+HIP_ROM_WEIGHT = 1.0
 
 
 def _hip_rom_term(model: CrutchModel, paths: dict[str, np.ndarray], targets: GaitTargets, times: np.ndarray,

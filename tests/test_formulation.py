@@ -92,7 +92,9 @@ def test_active_bounds_report_the_stride_and_cycle_bounds_the_vector_is_on(setti
 
 def test_bound_limited_maps_bounds_to_the_measures_they_decide():
     active = [{"name": "cycle duration", "side": "upper"}, {"name": "q hip_flexion_l", "side": "lower"},
-              {"name": "mid swing height foot_r", "side": "lower"}, {"name": "tau hip_flexion_r", "side": "upper"}]
+              {"name": "mid swing height foot_r (mid-swing toe)", "side": "lower"},
+              {"name": "swing height foot_l (mid-swing)", "side": "lower"}, {"name": "duration multiple support",
+                                                                            "side": "lower"}, {"name": "tau hip_flexion_r", "side": "upper"}]
     assert bound_limited(active) == ["cadence_steps_per_min", "foot_clearance_m.right", "hip_flexion_rom_deg.left"]
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from kafo_tuner.ocp import build_mesh
 from kafo_tuner.patterns import load_pattern
+from kafo_tuner.observed import default_observed
 from kafo_tuner.reference import REFERENCE_MESH, ReferenceCycle, _stored_paths, reference_key
 from kafo_tuner.template import contact_paths, gait_targets, inverse_kinematics
 
@@ -47,12 +48,17 @@ def test_inverse_kinematics_reaches_the_template(sci_model):
 @pytest.mark.parametrize("fixture", ["sci_model", "healthy_model"])
 def test_default_subjects_have_a_stored_reference(fixture, request):
     model = request.getfixturevalue(fixture)
-    key = reference_key(model, PATTERN, REFERENCE_MESH)
+    key = reference_key(model, PATTERN, REFERENCE_MESH, default_observed(model.subject))
     stored = _stored_paths(key)[0]
     assert stored.is_file(), f"missing stored reference {stored}; run python -m kafo_tuner.store_references"
     ref = ReferenceCycle.load(stored)
     assert ref.key == key and ref.mesh == REFERENCE_MESH
     assert all(s.get("converged", True) for s in ref.stages)
-    assert all(v > 1.0 for v in ref.hip_peak_torques_nm.values())
+    # each hip direction's peak, from the torque curve between the nodes: at least the largest node value
+    names = model.coordinates[6:]
+    for hip, (neg, pos) in ref.hip_peak_torques_nm.items():
+        tau = ref.guess.tau[:, names.index(hip)]
+        assert neg <= min(tau.min(), 0.0) + 1e-9 and pos >= max(tau.max(), 0.0) - 1e-9
+        assert max(-neg, pos) > 1.0
     tx = model.coordinate_index("pelvis_tx")
     assert ref.guess.q[-1, tx] - ref.guess.q[0, tx] == pytest.approx(ref.guess.stride_m, abs=1e-9)

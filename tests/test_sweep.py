@@ -209,12 +209,45 @@ def test_recommendation_picks_best_eligible_score_and_shows_rule():
     low = _setting("k_a=50 deg", 5, _measures(0.015, 0.55, 33.0, 45.0), warnings=[
         SweepWarning(code="low_clearance", message="right foot clearance 1.5 cm is below 2.0 cm")])
     rec = recommend(base, [good, better_but_motor, low], Thresholds())
-    assert rec.label == "k_a=30 deg" and rec.index == 3
+    assert rec.label == "k_a=30 deg" and rec.index == 3 and rec.indistinguishable == []
     assert rec.scores["k_a=40 deg"] is None and "motor" in rec.ineligible["k_a=40 deg"]
     assert "clearance" in rec.ineligible["k_a=50 deg"]
-    expected = (100 * (0.056 - 0.048) / 0.048 + 100 * (0.50 - 0.51) / 0.51 + 100 * (29.0 - 27.3) / 27.3 + 50.0) / 4
+    speed = (0.50 * 29.0 - 0.51 * 27.3) / (0.51 * 27.3)  # stride and cadence counted once, as walking speed
+    expected = 100 * ((0.056 - 0.048) / 0.048 + speed + 0.5) / 3
     assert rec.scores["k_a=30 deg"] == pytest.approx(expected)
-    assert rec.rule == RULE.format(motor_pct=98, clearance_cm=2.0) and "mean of four percentage" in rec.rule
+    lo, hi = rec.score_intervals["k_a=30 deg"]
+    assert lo < expected < hi
+    assert rec.rule == RULE.format(motor_pct=98, clearance_cm=2.0) and "walking speed" in rec.rule
+
+
+def test_a_cycle_change_at_constant_speed_scores_nothing():
+    base = _setting("locked", None, _measures(0.048, 0.51, 27.3, 20.0))
+    slower_steps = _setting("k_a=20 deg", 2, _measures(0.048, 0.51 * 1.3, 27.3 / 1.3, 20.0))
+    rec = recommend(base, [slower_steps], Thresholds())
+    assert rec.scores["k_a=20 deg"] == pytest.approx(0.0, abs=1e-9)
+    assert rec.label == "locked"
+
+
+def test_settings_whose_intervals_overlap_are_reported_indistinguishable():
+    base = _setting("locked", None, _measures(0.030, 0.51, 27.3, 20.0))
+    near = [_setting(f"k_a={10 * i} deg", i, _measures(0.040 + 0.0002 * i, 0.51, 27.3, 30.0)) for i in (3, 4, 5)]
+    rec = recommend(base, near, Thresholds())
+    assert rec.indistinguishable == ["k_a=30 deg", "k_a=40 deg", "k_a=50 deg"]
+    assert rec.label == "k_a=30 deg", "the smallest flexion of the group"
+    assert "equivalent within the model's uncertainty" in rec.reason
+    # an interval from the starts that separates one setting lets the rule pick it alone
+    wide_apart = [_setting("k_a=30 deg", 3, _measures(0.040, 0.51, 27.3, 30.0)),
+                  _setting("k_a=40 deg", 4, _measures(0.060, 0.51, 27.3, 40.0))]
+    rec = recommend(base, wide_apart, Thresholds())
+    assert rec.label == "k_a=40 deg" and rec.indistinguishable == []
+
+
+def test_a_bound_limited_measure_leaves_the_score():
+    base = _setting("locked", None, _measures(0.048, 0.51, 27.3, 20.0))
+    faster = _setting("k_a=30 deg", 3, _measures(0.048, 0.60, 30.0, 20.0), bound_limited=["stride_length_m"])
+    rec = recommend(base, [faster], Thresholds())
+    assert rec.scores["k_a=30 deg"] == pytest.approx(0.0)
+    assert "walking speed" in rec.reason
 
 
 def test_recommendation_keeps_knee_locked_without_improvement_or_baseline():
