@@ -45,7 +45,8 @@ schema = schemathesis.pytest.from_fixture("api_schema")
 
 
 @schema.parametrize()
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True,
+          database=None)
 def test_every_operation_conforms_and_never_fails(case):
     case.call_and_validate(headers=AUTH, timeout=30,
                            excluded_checks=[schemathesis.checks.positive_data_acceptance])
