@@ -12,11 +12,14 @@ answered 422 naming the field.
 from __future__ import annotations
 
 import os
+import tempfile
+from pathlib import Path
 
 import pytest
 
 schemathesis = pytest.importorskip("schemathesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
+from hypothesis.configuration import set_hypothesis_home_dir  # noqa: E402
 
 from api.access import token_hash  # noqa: E402
 from api.testing import running_server  # noqa: E402
@@ -24,6 +27,7 @@ from api.testing import running_server  # noqa: E402
 TOKEN = "fuzz-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 EXAMPLES = int(os.environ.get("KAFO_FUZZ_EXAMPLES", "30"))
+set_hypothesis_home_dir(Path(tempfile.gettempdir()) / "kafo-hypothesis")  # not .hypothesis/ in the working tree
 
 
 @pytest.fixture(scope="module")
