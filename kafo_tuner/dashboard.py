@@ -57,6 +57,23 @@ _MEASURES = (
     ("Cadence (steps/min)", lambda m: m.cadence_steps_per_min, None),
     ("Hip flexion ROM (deg)", lambda m: m.hip_flexion_rom_deg.right, lambda m: m.hip_flexion_rom_deg.left),
 )
+# per measure of _MEASURES: the ClinicalMeasures.flat names (right, left) and the unit factor of the plot
+_FLAT = (("foot_clearance_m.right", "foot_clearance_m.left", _CM), ("stride_length_m", None, 1.0),
+         ("cadence_steps_per_min", None, 1.0), ("hip_flexion_rom_deg.right", "hip_flexion_rom_deg.left", 1.0))
+
+
+def _error_bars(settings: Sequence[SettingResult], ys: Sequence[float | None], flat: str | None,
+                unit: float) -> dict[str, Any] | None:
+    """Asymmetric error bars from each setting's interval (``SettingResult.intervals``), or None."""
+    if flat is None:
+        return None
+    plus, minus = [], []
+    for s, y in zip(settings, ys):
+        band = (s.intervals or {}).get(flat)
+        ok = band is not None and y is not None
+        plus.append(band[1] * unit - y if ok else 0.0)
+        minus.append(y - band[0] * unit if ok else 0.0)
+    return {"type": "data", "symmetric": False, "array": plus, "arrayminus": minus, "thickness": 1.2}
 
 
 def measures_figure(result: SweepResult) -> go.Figure:
@@ -68,15 +85,20 @@ def measures_figure(result: SweepResult) -> go.Figure:
     rec = result.recommendation.label
     for k, (title, right, left) in enumerate(_MEASURES):
         row, col = divmod(k, 2)
-        for getter, side, color in ((right, "right" if left else "both", RIGHT), (left, "left", LEFT)):
+        flat_r, flat_l, unit = _FLAT[k]
+        for getter, side, color, flat in ((right, "right" if left else "both", RIGHT, flat_r),
+                                          (left, "left", LEFT, flat_l)):
             if getter is None:
                 continue
             ys = [_value(s, getter) for s in result.settings]
+            limited = [flat in s.bound_limited for s in result.settings]
             name = {"right": "right", "left": "left", "both": "both sides"}[side]
             fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines+markers", name=name, legendgroup=name,
                                      showlegend=k == 0 or (k == 1 and side == "both"),
                                      line={"color": color if side != "both" else "#2ca02c"},
-                                     marker={"symbol": symbols, "size": 9},
+                                     marker={"symbol": [("square-open" if lim else sym)
+                                                        for sym, lim in zip(symbols, limited)], "size": 9},
+                                     error_y=_error_bars(result.settings, ys, flat, unit),
                                      hovertemplate=f"{title}: %{{y:.3g}}<br>%{{x}}<extra>{name}</extra>"),
                           row=row + 1, col=col + 1)
             if result.baseline.measures is not None:
@@ -92,7 +114,8 @@ def measures_figure(result: SweepResult) -> go.Figure:
                               opacity=0.15, row=row + 1, col=col + 1)
         fig.update_xaxes(title_text=xtitle, type="linear" if numeric else "category", row=row + 1, col=col + 1)
     fig.update_layout(template=TEMPLATE, height=620, title="Clinical measures (dashed: locked knee; "
-                      "x markers: settings with warnings; green band: recommended)", legend={"orientation": "h"},
+                      "bars: interval over the starts; x: settings with warnings; open squares: decided by a bound; green band: "
+                      "recommended)", legend={"orientation": "h"},
                       margin={"t": 90})
     return fig
 
@@ -353,6 +376,7 @@ def _esc(text: Any) -> str:
 
 def _settings_table(result: SweepResult) -> str:
     rows = []
+    rec_group = result.recommendation.indistinguishable
     for s in [result.baseline, *result.settings]:
         m = s.measures
         cells = [s.label, s.status]
@@ -364,8 +388,15 @@ def _settings_table(result: SweepResult) -> str:
             cells += ["–"] * 4
         cells.append("–" if s.knee_peak_torque_nm is None else f"{s.knee_peak_torque_nm:.1f}")
         score = result.recommendation.scores.get(s.label)
-        cells.append("–" if score is None else f"{score:+.1f}")
-        cells.append("<br>".join(_esc(w.message) for w in s.warnings) or "none")
+        band = result.recommendation.score_intervals.get(s.label)
+        cells.append("–" if score is None else f"{score:+.1f}" + ("" if band is None else
+                                                                  f" [{band[0]:+.1f}, {band[1]:+.1f}]"))
+        notes = [_esc(w.message) for w in s.warnings]
+        if s.bound_limited:
+            notes.append("decided by a bound (an artefact of the formulation): " + _esc(", ".join(s.bound_limited)))
+        if rec_group and s.label in rec_group:
+            notes.append("indistinguishable from the others marked so")
+        cells.append("<br>".join(notes) or "none")
         mark = ' class="recommended"' if s.label == result.recommendation.label else ""
         rows.append(f"<tr{mark}>" + "".join(f"<td>{c if i == len(cells) - 1 else _esc(c)}</td>"
                                             for i, c in enumerate(cells)) + "</tr>")

@@ -831,7 +831,7 @@ def planned_predictions(n_settings: int, restarts: bool = False, mesh: str = "de
     if restarts:
         from .ocp import finer_mesh
 
-        total += (n_settings >= 1) + (finer_mesh(mesh) is not None)  # the locked knee's further starts
+        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES)  # the locked knee's further starts
         if n_settings >= 1:  # the first setting: a neighbour (or the reference); the others: the locked knee and
             total += 1 + (n_settings - 1) * (1 + (n_settings >= 3))  # a neighbour other than the one they came from
     return total
@@ -895,6 +895,7 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
     from .ocp import finer_mesh  # the solver's modules load only where a sweep solves
 
     finer = finer_mesh(base_request["mesh"])
+    finer = finer if finer in MESHES else None  # not beyond the meshes a sweep offers (40/32 takes an hour)
     tasks: list[tuple[str, str, dict[str, Any]]] = []
     for label, (plan, key, pred, _, warm_label, _) in outcomes.items():
         knee = None if plan is None else plan.knee
