@@ -101,14 +101,42 @@ function buildRequest() {
   const ACCURATE = { dense_support: { symmetric: true, tolerance: 1e-8, restarts: true },
                      dense_support_fine: { symmetric: true, tolerance: 1e-8 } };
   const accurate = ACCURATE[mesh] || {};
-  return { body: { subject, device, grid, pattern: val("pattern"), mesh, ...accurate }, errors, n };
+  const observed = observedWalk(errors);
+  return { body: { subject, device, grid, pattern: val("pattern"), mesh, ...accurate, ...(observed ? { observed } : {}) },
+           errors, n };
+}
+
+function observedWalk(errors) {
+  // what the clinic measured of today's locked-knee walk; null when nothing was entered
+  const val = (id) => $(id).value.trim();
+  const obs = {};
+  const one = (id, key, lo, hi, scale, msg) => {
+    if (val(id) === "") return;
+    const v = Number(val(id)) * scale;
+    if (!(Number.isFinite(v) && v >= lo && v <= hi)) errors[id] = msg; else obs[key] = v;
+  };
+  one("obs_cadence", "cadence_steps_per_min", 10, 90, 1, "Cadence must be between 10 and 90 steps/min, or empty.");
+  one("obs_stride", "stride_length_m", 0.15, 1.5, 1, "Stride must be between 0.15 and 1.5 m, or empty.");
+  one("obs_speed", "walking_speed_m_s", 0.021, 1.5, 1, "Speed must be above 0.02 and at most 1.5 m/s, or empty.");
+  const pair = (r, l, key, lo, hi, scale, err, msg) => {
+    if (val(r) === "" && val(l) === "") return;
+    const vs = [Number(val(r)) * scale, Number(val(l)) * scale];
+    if (val(r) === "" || val(l) === "" || !vs.every((v) => Number.isFinite(v) && v >= lo && v <= hi)) errors[err] = msg;
+    else obs[key] = { right: vs[0], left: vs[1] };
+  };
+  pair("obs_rom_r", "obs_rom_l", "hip_flexion_rom_deg", 5, 90, 1, "obs_rom", "Give both sides, 5 to 90 deg each.");
+  pair("obs_clear_r", "obs_clear_l", "foot_clearance_m", 0, 0.2, 0.01, "obs_clear", "Give both sides, 0 to 20 cm each.");
+  return Object.keys(obs).length ? obs : null;
 }
 
 // ------------------------------------------------------------------ inline messages
 const FIELD_OF = { "subject.mass_kg": "mass_kg", "subject.height_m": "height_m", "subject.sex": "sex",
   "subject.hip_capacity": "hip_capacity", "device.knee_motor_peak_torque_nm": "motor_limit",
   "device.crutch_length_m": "crutch_length", "grid.k_a": "k_a", "grid.k_s": "k_s", "grid.k_w": "k_w",
-  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", mesh: "mesh" };
+  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", mesh: "mesh",
+  "observed.cadence_steps_per_min": "obs_cadence", "observed.stride_length_m": "obs_stride",
+  "observed.walking_speed_m_s": "obs_speed", "observed.hip_flexion_rom_deg": "obs_rom",
+  "observed.foot_clearance_m": "obs_clear", observed: "observed" };
 
 function showErrors(errors) {
   document.querySelectorAll("p.error[data-for]").forEach((p) => {
@@ -191,6 +219,13 @@ function fillForm(req) {
   for (const p of ["k_s", "k_w", "t_c"]) if (g[p]) set(p, g[p].join(", "));
   if (req.pattern && [...$("pattern").options].some((o) => o.value === req.pattern)) set("pattern", req.pattern);
   if (req.mesh) set("mesh", req.mesh);
+  const o = req.observed || {};
+  set("obs_cadence", o.cadence_steps_per_min); set("obs_stride", o.stride_length_m); set("obs_speed", o.walking_speed_m_s);
+  if (o.hip_flexion_rom_deg) { set("obs_rom_r", o.hip_flexion_rom_deg.right); set("obs_rom_l", o.hip_flexion_rom_deg.left); }
+  if (o.foot_clearance_m) {
+    set("obs_clear_r", Math.round(o.foot_clearance_m.right * 1000) / 10); set("obs_clear_l", Math.round(o.foot_clearance_m.left * 1000) / 10);
+  }
+  if (req.observed) $("observed-walk").open = true;
   showMeshHint();
   scheduleValidate();
 }
