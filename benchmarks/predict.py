@@ -11,7 +11,8 @@ each setting warm-started from its neighbour; ``--factorizations``: also count M
 per prediction, from MUMPS' own report (``mumps_print_level`` 2, read off the process' standard output), since
 an iteration whose Hessian needs regularising factorises the KKT system two or more times; ``--ipopt``: an extra
 IPOPT option for every solve, e.g. ``--ipopt obj_scaling_factor=10``, repeatable, so a lever is judged on the
-whole route.)
+whole route; ``--cost study`` drops the default's tracking terms, ``--cost-mode`` normalises the cost integral
+otherwise (Formulation).)
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from typing import Iterator
 os.environ.setdefault("GFORTRAN_UNBUFFERED_PRECONNECTED", "y")
 
 from kafo_tuner import KneeTrajectory, Subject, predict
+from kafo_tuner.formulation import Formulation
+from kafo_tuner.ocp import DEFAULT_COST, STUDY_COST
 from kafo_tuner.solve import tolerance_options
 
 
@@ -75,7 +78,11 @@ def main() -> None:
                     help="count MUMPS' factorisations per prediction (its report is read off standard output)")
     ap.add_argument("--ipopt", type=ipopt_option, action="append", default=[], metavar="NAME=VALUE",
                     help="an extra IPOPT option for every solve (repeatable)")
+    ap.add_argument("--cost", choices=("default", "study"), default="default",
+                    help="default: the study's chosen function plus its tracking terms at 0.1; study: without them")
+    ap.add_argument("--cost-mode", choices=("integral", "per_distance", "mean"), default="integral")
     args = ap.parse_args()
+    form = Formulation(cost=dict(DEFAULT_COST if args.cost == "default" else STUDY_COST), cost_mode=args.cost_mode)
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     opts = {} if args.tol is None else tolerance_options(args.tol)
     counted = factorizations_counted if args.factorizations else nothing_counted
@@ -87,12 +94,12 @@ def main() -> None:
     rows = []
     t0 = time.perf_counter()
     with counted(counts):
-        locked = predict(subject, mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts)
+        locked = predict(subject, mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts, formulation=form)
     rows.append(("locked knee", locked, time.perf_counter() - t0))
     t0 = time.perf_counter()
     with counted(counts):
         flexed = predict(subject, knee=KneeTrajectory(k_a=30), mesh=args.mesh, warm_start=locked,
-                         symmetric=args.symmetric, ipopt_options=opts)
+                         symmetric=args.symmetric, ipopt_options=opts, formulation=form)
     rows.append(("k_a = 30 deg (warm)", flexed, time.perf_counter() - t0))
     if args.chain:  # the sweep's route: each setting from the one before it
         previous = locked
@@ -100,12 +107,12 @@ def main() -> None:
             t0 = time.perf_counter()
             with counted(counts):
                 previous = predict(subject, knee=KneeTrajectory(k_a=k_a), mesh=args.mesh, warm_start=previous,
-                                   symmetric=args.symmetric, ipopt_options=opts)
+                                   symmetric=args.symmetric, ipopt_options=opts, formulation=form)
             source = "locked" if k_a == 20 else "k_a 20"
             rows.append((f"k_a = {k_a} (from {source})", previous, time.perf_counter() - t0))
     print(f"mesh {args.mesh}: {locked.q.shape[0] - 1} intervals" + (", half of them solved (symmetric)"
                                                                     if args.symmetric else "")
-          + f", IPOPT tol {args.tol or 1e-4:g}"
+          + f", IPOPT tol {args.tol or 1e-4:g}, cost {args.cost} ({args.cost_mode})"
           + "".join(f", {name} {value}" for name, value in args.ipopt))
     print(f"{'case':<25}{'usable':>7}{'iter':>6}{'wall s':>9}{'solve s':>9}{'s/iter':>8}"
           + (f"{'factor.':>9}{'per it':>8}" if counts else "") + "  status")
