@@ -31,7 +31,8 @@ def _sides(value: float, lo: float, hi: float) -> list[str]:
     """'lower' and/or 'upper' when ``value`` is on that bound of a non-degenerate interval [lo, hi]."""
     if not lo < hi:
         return []
-    span = (hi - lo) if np.isfinite(hi - lo) else max(abs(lo), abs(hi), 1.0)
+    finite = [abs(b) for b in (lo, hi) if np.isfinite(b)]
+    span = (hi - lo) if np.isfinite(hi - lo) else max(finite + [1.0])  # one-sided: the bound's own size
     return [side for side, b in (("lower", lo), ("upper", hi)) if _near(value, b, span)]
 
 

@@ -90,6 +90,18 @@ def test_active_bounds_report_the_stride_and_cycle_bounds_the_vector_is_on(setti
     assert ("stride", "lower") not in {(e["name"], e["side"]) for e in active_bounds(ocp, x, g)}
 
 
+def test_a_one_sided_bound_is_active_only_on_it(setting):
+    ocps, guess, _ = setting
+    ocp = ocps["integral"]
+    x = ocp.pack(guess)
+    g = np.array(ca.Function("g", [ocp.x, ocp.p], [ocp.g])(x, ocp.p_value())).ravel()
+    swing = [b for b in ocp.row_blocks if b.label.startswith("swing height foot_r")][0]
+    rows = range(swing.start, swing.stop)
+    expected = sum(abs(g[r] - ocp.lbg[r]) <= 1e-4 for r in rows)
+    found = sum(e["count"] for e in active_bounds(ocp, x, g) if e["name"].startswith("swing height foot_r"))
+    assert found == expected < len(rows)
+
+
 def test_bound_limited_maps_bounds_to_the_measures_they_decide():
     active = [{"name": "cycle duration", "side": "upper"}, {"name": "q hip_flexion_l", "side": "lower"},
               {"name": "mid swing height foot_r (mid-swing toe)", "side": "lower"},
