@@ -176,5 +176,9 @@ def _print_summary(result) -> None:
         print(f"{s.label:<28}{s.status:<15}{vals}{peak}  {'; '.join(w.message for w in s.warnings)}")
         if s.starts:
             print(f"{'':<4}{spread_text(s)}")
+        if s.bound_limited:
+            print(f"{'':<4}decided by a bound of the formulation, not the model: {', '.join(s.bound_limited)}")
     rec = result.recommendation
+    if rec.indistinguishable:
+        print(f"\nindistinguishable within the model's uncertainty: {', '.join(rec.indistinguishable)}")
     print(f"\nrecommendation: {rec.label or 'none'} — {rec.reason}\nrule: {rec.rule}")

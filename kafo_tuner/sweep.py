@@ -325,6 +325,8 @@ class SettingResult(BaseModel):
         "Measures (ClinicalMeasures.flat names) that an active bound of the formulation decides: artefacts, "
         "left out of the score."))
     active_bounds: list[dict[str, Any]] = Field(default_factory=list, description="Prediction.active_bounds.")
+    cost_shares: dict[str, float | None] | None = Field(None, description=(
+        "Each cost term's share of the kept solution's objective (weighted, scaled, normalised)."))
 
 
 class Recommendation(BaseModel):
@@ -620,7 +622,8 @@ def _summarise(plan: PlannedSetting | None, pred: Any, key: str, th: Thresholds,
         from_cache=from_cache, warm_start_from=warm_label, solved_on=solved_on,
         intervals=(_get(pred, "extra") or {}).get("intervals") or (
             None if measures is None else measure_intervals(measures, [], None)),
-        bound_limited=list(_get(pred, "bound_limited", []) or []), active_bounds=list(_get(pred, "active_bounds", []) or []))
+        bound_limited=list(_get(pred, "bound_limited", []) or []), active_bounds=list(_get(pred, "active_bounds", []) or []),
+        cost_shares={t: v.get("share") for t, v in ((_get(pred, "extra") or {}).get("cost_terms") or {}).items()} or None)
 
 
 def _unsolved(plan: PlannedSetting | None, status: SettingStatus, message: str,
