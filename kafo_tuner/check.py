@@ -28,19 +28,21 @@ CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mis
                 "knee_rate_error_rad_s": 1e-5, "knee_acceleration_error_rad_s2": 1e-4, "swing_contact_force_n": 5.0}
 
 # Halfway between nodes the trapezoidal OCP imposes nothing: what is left there is the discretisation error
-# of the dynamics on the collocated curves. Bounds relative to body weight BW (forces, N / N) and to BW x
-# height (moments and torques, N m / N m), so they mean the same for every subject:
-#   - pelvis force, contact force mismatch: 0.05 BW. The force no one applies (a "hand of God" on the pelvis,
-#     or a ground reaction the contact model does not produce) is at most 5 % of the body weight at any time.
-#   - pelvis moment, joint torque mismatch, foot contact moment mismatch: 0.01 BW x height (about 12 N m for
-#     the SCI subject, 72 kg, 1.72 m): an external moment of 5 % BW at a lever of 0.2 height.
-#   - swing contact force: 0.02 BW. A swinging foot or crutch may touch the ground between nodes (the
-#     clearance is measured there too) by no more than that.
-# Measured (SCI subject, locked knee, see the module's test and README): the converged configuration
-# (dense_support_fine, symmetric, tolerance 1e-8) stays within these; coarse and default do not: they are
-# previews whose nodes satisfy the dynamics but whose motion between nodes needs forces no one applies.
-BETWEEN_NODE_LIMITS = {"pelvis_force_bw": 0.05, "pelvis_moment_bwh": 0.01, "torque_bwh": 0.01,
-                       "contact_force_bw": 0.05, "contact_moment_bwh": 0.01, "swing_contact_force_bw": 0.02}
+# of the dynamics on the collocated curves (a force or moment the motion needs that no one applies, or a ground
+# reaction the contact model does not produce there). Bounds relative to body weight BW (forces, N / N) and to
+# BW x height (moments and torques, N m / N m), so they mean the same for every subject. Chosen by measurement
+# (SCI subject, 72 kg, 1.72 m; python benchmarks/between_nodes.py): the converged configuration
+# (dense_support_fine, symmetric, tolerance 1e-8: the mesh whose measures move < 2 % on halving) needs at most
+# pelvis force 0.007 / 0.022 BW, contact-force mismatch 0.026 / 0.021 BW, pelvis moment 0.0014 / 0.0062 BW h,
+# joint-torque mismatch 0.0009 / 0.0066 BW h, foot-moment mismatch 0.0018 / 0.0019 BW h (locked knee / k_a 30
+# deg); the coarse preview 0.59 / 0.69 BW, 1.9 / 8.1 BW, 0.060 / 0.081, 0.034 / 0.051, 0.032 / 0.045 BW h.
+# The bounds sit 2-3 times above the converged figures (room for larger flexion, whose knee acceleration jumps
+# at the end of the knee cycle) and below the coarse ones (forces 12-160 times, moments and torques 1.7-4):
+#   - forces 0.05 BW (38 N for the SCI subject with devices, 759 N): no more than 5 % of the weight unaccounted for at any time;
+#   - moments and torques 0.02 BW x height (26 N m): the moment of 5 % BW at a lever of 0.4 height;
+#   - a swinging foot or crutch tip pressing on the ground between nodes: 0.02 BW (measured: below 0.001 BW).
+BETWEEN_NODE_LIMITS = {"pelvis_force_bw": 0.05, "pelvis_moment_bwh": 0.02, "torque_bwh": 0.02,
+                       "contact_force_bw": 0.05, "contact_moment_bwh": 0.02, "swing_contact_force_bw": 0.02}
 
 
 # ----------------------------------------------------------------------------- one time point
