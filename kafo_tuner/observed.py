@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from .measures import Bilateral
 from .model import COORDINATES
@@ -27,6 +27,11 @@ TRANSLATIONS = ("pelvis_tx", "pelvis_ty", "pelvis_tz")
 MIN_ROWS = 10
 # a recorded cycle ends where it began: every angle within this of its start, rad (10 deg)
 PERIODIC_TOLERANCE_RAD = np.radians(10.0)
+
+
+# per-side measures: allowed range and how the error names it
+_SIDE_RANGES = {"hip_flexion_rom_deg": (5.0, 90.0, "hip flexion ROM", "deg"),
+                "foot_clearance_m": (0.0, 0.2, "foot clearance", "m")}
 
 
 def _pair(value: Any) -> Any:
@@ -82,18 +87,12 @@ class ObservedGait(BaseModel):
 
     _pair_fields = field_validator("hip_flexion_rom_deg", "foot_clearance_m", mode="before")(_pair)
 
-    @field_validator("hip_flexion_rom_deg")
+    @field_validator("hip_flexion_rom_deg", "foot_clearance_m")
     @classmethod
-    def _rom_range(cls, v: Bilateral | None) -> Bilateral | None:
-        if v is not None and not all(5.0 <= x <= 90.0 for x in (v.right, v.left)):
-            raise ValueError("hip flexion ROM must be between 5 and 90 deg on each side")
-        return v
-
-    @field_validator("foot_clearance_m")
-    @classmethod
-    def _clearance_range(cls, v: Bilateral | None) -> Bilateral | None:
-        if v is not None and not all(0.0 <= x <= 0.2 for x in (v.right, v.left)):
-            raise ValueError("foot clearance must be between 0 and 0.2 m on each side")
+    def _per_side_range(cls, v: Bilateral | None, info: ValidationInfo) -> Bilateral | None:
+        lo, hi, text, unit = _SIDE_RANGES[info.field_name]
+        if v is not None and not all(lo <= x <= hi for x in (v.right, v.left)):
+            raise ValueError(f"{text} must be between {lo:g} and {hi:g} {unit} on each side")
         return v
 
     @model_validator(mode="after")
