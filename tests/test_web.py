@@ -108,6 +108,33 @@ def test_form_shows_inline_validation(server, page):
     assert "up to 0.15 cm apart" in shown and "up to 2.6°" in shown
 
 
+def test_the_observed_walk_goes_into_the_request_and_the_api_takes_it(server, page):
+    page.goto(server.url + "/")
+    assert "observed" not in page.evaluate("() => buildRequest().body")  # nothing entered: a typical walk
+    page.click("#observed-walk summary")
+    page.fill("#obs_cadence", "30.2")
+    page.fill("#obs_stride", "0.51")
+    page.fill("#obs_rom_r", "58")
+    page.fill("#obs_rom_l", "54")
+    page.fill("#obs_clear_r", "3.6")
+    page.fill("#obs_clear_l", "1.5")
+    body = page.evaluate("() => buildRequest().body")
+    assert body["observed"] == {"cadence_steps_per_min": 30.2, "stride_length_m": 0.51,
+                                "hip_flexion_rom_deg": {"right": 58, "left": 54},
+                                "foot_clearance_m": {"right": pytest.approx(0.036), "left": pytest.approx(0.015)}}
+    assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
+    page.fill("#obs_rom_l", "")  # one side only: refused in the form, before any request
+    err = page.locator('p.error[data-for="obs_rom"]')
+    err.wait_for(state="visible")
+    assert "both sides" in err.inner_text()
+    # the server's own check (speed against stride x cadence) reaches the form's observed section
+    page.fill("#obs_rom_l", "54")
+    page.fill("#obs_speed", "0.9")
+    body = page.evaluate("() => buildRequest().body")
+    r = httpx.post(server.url + "/v1/sweeps/validate", json=body)
+    assert r.status_code == 422 and "disagrees" in r.text and '"observed"' in r.text
+
+
 @pytest.mark.slow  # a real sweep: slow tier
 @pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
 def test_sweep_from_the_form_to_the_dashboard(server, page):
