@@ -519,7 +519,8 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
         ["locked", 20.0, "locked"]
     stopped, again_from = s30.starts
     assert (stopped.start, stopped.converged, stopped.iterations, stopped.kept) == ("k_a=20 deg", False, 3, False)
-    assert (again_from.start, again_from.status, again_from.kept) == ("locked", "solved", True)
+    assert (again_from.start, again_from.status) == ("locked", "solved")
+    assert again_from.kept == again_from.usable  # kept when usable: not on the coarse preview (check.py)
     assert s30.status == "solved" and s30.converged and s30.warm_start_from == "locked"
     # the second solve is the solve from the locked knee: the single-start sweep's k_a 30 (same start, same solver)
     assert again_from.objective == pytest.approx(
@@ -537,7 +538,7 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
     again = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store)
     assert again.settings[1].from_cache and again.settings[1].starts == s30.starts
     assert again.settings[1].measures == s30.measures
-    assert "kept the one from locked" in csv_rows(result)[2]["starts"]
+    assert ("kept the one from locked" if again_from.usable else "none usable") in csv_rows(result)[2]["starts"]
     # a sweep stopped during the second start: run again, it goes straight to the second start
     store.path(s30.prediction_id).unlink()
     recorder = _FirstSolveStopped({"k_a": -1.0})  # stops nothing, records what is solved
