@@ -20,7 +20,7 @@ from api.app import create_app
 from api.config import Settings
 from api.testing import prepare_cache, start_server
 from kafo_tuner import Device, KneeTrajectory, Subject
-from kafo_tuner.results_store import ResultStore, request_key
+from kafo_tuner.results_store import ResultStore, engine_version, request_key
 from kafo_tuner.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES
 
 try:
@@ -190,10 +190,27 @@ def test_health_and_openapi(api_only):
 
 # ----------------------------------------------------------------------------- real predictions
 
-def _keys() -> tuple[str, str]:
+def _engine_now() -> dict[str, str]:
+    """The engine version as the source and data files stand now (``engine_version`` keeps a process's first
+    answer; each service process digests the files afresh when its first sweep starts)."""
+    return engine_version.__wrapped__()
+
+
+def _keys(version: dict[str, str] | None = None) -> tuple[str, str]:
     s, d = Subject(**SCI), Device()
-    return (request_key(s, d, None, DEFAULT_PATTERN, "coarse"),
-            request_key(s, d, KneeTrajectory(k_a=30), DEFAULT_PATTERN, "coarse"))
+    return (request_key(s, d, None, DEFAULT_PATTERN, "coarse", version),
+            request_key(s, d, KneeTrajectory(k_a=30), DEFAULT_PATTERN, "coarse", version))
+
+
+def _skip_if_engine_changed(version: dict[str, str], when: str) -> None:
+    """Result keys include a digest of kafo_tuner's result-determining sources and of models/: an edit to them
+    while this test runs (a shared working tree) gives the next service process other keys, so it rightly solves
+    again what was solved before. That is not a lost result; the test cannot check resumption then."""
+    now = _engine_now()
+    if now != version:
+        changed = ", ".join(k for k in version if version[k] != now.get(k))
+        pytest.skip(f"kafo_tuner's engine version ({changed}) changed {when}: the files were edited while the "
+                    "test ran, so the service's result keys changed with them; run it again on a quiet tree")
 
 
 @pytest.mark.slow  # real solves through the service: slow tier
@@ -201,7 +218,8 @@ def _keys() -> tuple[str, str]:
 def test_crash_mid_job_then_resume_on_a_dask_cluster_loses_nothing(tmp_path, kafo_cache):
     """Crash the service after the baseline; a new instance, configured for a Dask cluster, resumes the job."""
     distributed = pytest.importorskip("distributed")
-    base_key, setting_key = _keys()
+    version = _engine_now()  # the files as they stand now, not as this process first read them
+    base_key, setting_key = _keys(version)
     cache = kafo_cache
     if setting_key in ResultStore(cache):  # warm cache (test run alone or reordered): keep a solve in flight
         cache = prepare_cache(tmp_path / "cache")
@@ -223,6 +241,7 @@ def test_crash_mid_job_then_resume_on_a_dask_cluster_loses_nothing(tmp_path, kaf
         assert before["status"] == "running", before  # the setting is being solved when we crash
     finally:
         server.kill()  # SIGKILL to the service and its worker process
+    _skip_if_engine_changed(version, "before the crash")
     assert ResultStore(cache).get(base_key) is not None  # the finished baseline is kept
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None, silence_logs=40) as cluster:
@@ -234,6 +253,7 @@ def test_crash_mid_job_then_resume_on_a_dask_cluster_loses_nothing(tmp_path, kaf
                           lambda j: j["status"] in ("done", "failed", "cancelled"), SOLVE_TIMEOUT_S)
         finally:
             server.stop()
+    _skip_if_engine_changed(version, "between the crash and the resumed job")
     assert after["status"] == "done", after
     assert after["attempts"] == 2 and after["progress"]["done"] == after["progress"]["total"] == 2
     result = after["result"]
