@@ -45,10 +45,11 @@ COST_TERMS = ("angular_momentum", "lumbar_power", "joint_power", "knee_torque",
 # the study's chosen function (seed 004, Results): lumbar power, angular momentum, knee torque, 0.01 regularisation
 STUDY_COST = {"lumbar_power": 1.0, "angular_momentum": 1.0, "knee_torque": 1.0, "jerk": 0.01, "torque_change": 0.01}
 # the default adds the study's tracking terms (Table 1, J_track: hip-flexion and lumbar torques, upper-limb angles
-# against the patient's reference) at 0.1: without them the locked knee of the study's SCI subject shrank to 11 deg
-# hip ROM with stride and speed on their lower bounds (angular momentum 91 % of the objective); with them it kept
-# 40 deg and stride and cadence inside their bounds (docs/validation.md)
-DEFAULT_COST = {**STUDY_COST, "track_torques": 0.1, "track_upper_limbs": 0.1}
+# against the patient's reference), weighted so that they are of the effort terms' size at the solution. Measured
+# on the study's SCI subject, locked knee, coarse mesh (docs/performance.md): without them hip ROM shrank to 12 deg
+# with stride and speed on their lower bounds; at 0.1, 1 and 10 stride stayed on (or 0.5 % above) its lower
+# bound; at 100, stride and cadence inside their bounds, hip ROM 32 deg, tracking 21 % of the objective
+DEFAULT_COST = {**STUDY_COST, "track_torques": 100.0, "track_upper_limbs": 100.0}
 # how the cost integral is normalised: "integral" (the study's Eq. 2), "per_distance" (integral / stride),
 # "mean" (integral / the free cycle duration); each also divided by a constant so the objective is order one
 COST_MODES = ("integral", "per_distance", "mean")

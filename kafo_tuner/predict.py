@@ -78,6 +78,17 @@ def hip_limits(reference: ReferenceCycle, hip_capacity: float, symmetric: bool =
     return out
 
 
+TRACKING_TERMS = ("track_all", "track_upper_limbs", "track_torques")
+
+
+def reference_term_scales(locked: CrutchOCP, reference: Guess) -> dict[str, float]:
+    """Each effort and regularisation term's cycle mean on the reference, so that each is 1 there; a tracking
+    term is 0 on the reference it tracks and keeps its own fixed normaliser (``CrutchOCP._term``): scaled by its
+    value there it would weigh a hundred million times more than the rest."""
+    values = locked.term_values(locked.pack(reference))
+    return {t: (1.0 if t in TRACKING_TERMS else v) for t, v in values.items()}
+
+
 def phase_tolerance(timing_tolerance: float) -> float:
     """Each phase's duration bound about its share of the observed cycle: the cycle's own freedom and as much
     again for the relative phase durations (at most 60 %)."""
@@ -189,7 +200,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     ref_on_mesh = resample(ref.guess, ref_mesh, locked_mesh)
     if collocation == "constant_rates":  # the reference was solved with trapezoidal rates
         ref_on_mesh = rates_from_states(ref_on_mesh, locked_mesh.node_times(ref_on_mesh.durations))
-    if {"track_all", "track_upper_limbs", "track_torques"} & set(spec.cost):
+    if set(TRACKING_TERMS) & set(spec.cost):
         spec.q_track, spec.tau_track = ref_on_mesh.q, ref_on_mesh.tau
     ocp = CrutchOCP(model, spec, nodes)
 
@@ -197,7 +208,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     locked_spec = replace(spec, mesh=locked_mesh, knee=None, symmetric=False)
     # (a whole-cycle problem even for a half-cycle one: a symmetric objective is then the same cycle mean)
     locked = ocp if is_locked_setting(knee) and not symmetric else CrutchOCP(model, locked_spec, nodes)
-    ocp.set_term_scales(locked.term_values(locked.pack(ref_on_mesh)))
+    ocp.set_term_scales(reference_term_scales(locked, ref_on_mesh))
 
     start = _initial_guess(warm_start, ref_on_mesh, pat, problem_mesh, targets.cycle_s, collocation)
     x0 = ocp.pack(start)
