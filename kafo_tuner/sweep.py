@@ -572,7 +572,12 @@ def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
     check = _get(pred, "check") or {}
     if check and not check.get("passed", True):
         worst = {k: v for k, v in check.items() if k != "passed" and isinstance(v, (int, float))}
-        detail = ", ".join(f"{k} {v:.3g}" for k, v in worst.items())
+        failed = check.get("failed") or []
+        between = check.get("between_nodes") or {}
+        named = {k: (between.get(k.removeprefix("between_nodes.")) if k.startswith("between_nodes.") else worst.get(k))
+                 for k in failed}
+        detail = ", ".join(f"{k} {v:.3g}" if isinstance(v, (int, float)) else k for k, v in named.items()) or \
+            ", ".join(f"{k} {v:.3g}" for k, v in worst.items())
         out.append(SweepWarning(code="check_failed", message=f"dynamic-consistency check failed ({detail})"))
     refined = (_get(pred, "extra") or {}).get("refinement") or {}
     if refined.get("left_coarser_optimum"):
