@@ -568,7 +568,7 @@ def _warnings_for(pred: Any, th: Thresholds) -> list[SweepWarning]:
             f"solver did not converge ({pred.status}, {pred.iterations} iterations): measures are not reliable")))
     reason = _get(pred, "infeasible_reason")
     if reason:
-        out.append(SweepWarning(code="infeasible", message=f"setting cannot be walked: {reason}"))
+        out.append(SweepWarning(code="infeasible", message=f"no feasible gait found: {reason}"))
     check = _get(pred, "check") or {}
     if check and not check.get("passed", True):
         worst = {k: v for k, v in check.items() if k != "passed" and isinstance(v, (int, float))}

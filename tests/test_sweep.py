@@ -454,7 +454,8 @@ def test_only_a_stop_that_is_not_infeasibility_evidence_gets_a_second_start():
     # at the iteration limit with a hip torque on its bound: weak evidence, the path may be to blame
     assert needs_second_start(_pred("Maximum_Iterations_Exceeded", False, reason="hip torque at its bound"))
     assert not needs_second_start(_pred("Infeasible_Problem_Detected", False, reason="motor"))
-    assert not needs_second_start(_pred("Restoration_Failed", False))
+    # a failed restoration proves nothing about the setting (solve.INFEASIBLE_STATUSES): another start may converge
+    assert needs_second_start(_pred("Restoration_Failed", False))
     assert not needs_second_start(_pred("Solve_Succeeded", True))
     assert not needs_second_start(None)  # the solve raised: reported as failed, not solved again
 
