@@ -13,11 +13,11 @@ mesh's locked knee (what a sweep does on that mesh); it also prints the sweep's 
 
 Run: python benchmarks/refinement.py --ka 30 --meshes default,fine,very_fine [--from-locked]
      [--collocation constant_rates] [--tol 1e-8] [--symmetric] [--start solution.json] [--save-dir DIR]
-     (the mesh study of README's Known limitations (4): --symmetric --tol 1e-8 --meshes
+     (the mesh study of docs/mesh.md: --symmetric --tol 1e-8 --meshes
      dense_support,dense_support_fine, with --from-locked for the sweep protocol; the converged mesh's check:
      --symmetric --tol 1e-8 --from-locked --meshes dense_support_fine,dense_support_very_fine, about 45 minutes)
      ``--study-mesh 16x8`` instead of ``--meshes``: a mesh of 16 intervals per swing and 8 per multiple support
-     and its halving (``ocp.add_study_mesh``), for meshes the library does not name (README's candidates).
+     and its halving (``ocp.add_study_mesh``), for meshes the library does not name (docs/mesh.md).
 """
 
 from __future__ import annotations

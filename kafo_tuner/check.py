@@ -289,7 +289,7 @@ def infeasibility_evidence(status: str, check: Mapping, device: Device, limits: 
     Only IPOPT's ``Infeasible_Problem_Detected`` is evidence (``solve.INFEASIBLE_STATUSES``): IPOPT converged
     to a point that locally minimises the constraint violation with the violation left above its tolerance.
     A stop for iterations, time, a too-small step or a failed restoration says where IPOPT ended, which
-    depends on where it started (README, Known limitations (1)); the torque such an iterate demands is no
+    depends on where it started (docs/mesh.md, Local optima); the torque such an iterate demands is no
     proof. With the proof, the torques over their bounds at that point are named as its evidence.
     """
     from .solve import INFEASIBLE_STATUSES

@@ -121,7 +121,7 @@ class RowBlock:
 # "dense_support" (and its halvings): the default mesh's swings with four times its intervals per multiple
 # support (both feet and both crutches down), where the default mesh's stride, cadence and hip ROM move most
 # on halving; symmetric and solved to 1e-8, halving "dense_support_fine" moved no measure by more than 1 %, halving
-# "dense_support" moved the knee settings' by up to 4.6 % (README, Known limitations (4))
+# "dense_support" moved the knee settings' by up to 4.6 % (docs/mesh.md)
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 8), "dense_support_fine": (20, 16),
               "dense_support_very_fine": (40, 32)}

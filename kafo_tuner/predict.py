@@ -149,7 +149,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     if via_mesh is not None and via_mesh != mesh:
         # the dense_support locked knee from the reference ends in an optimum with no counterpart on the halved
         # mesh (clearance -24 %); brought back from the halved mesh's solution it ends lower (objective 0.010785
-        # against 0.011062) in one that halving moves by 1.2 % (README, Known limitations (4))
+        # against 0.011062) in one that halving moves by 1.2 % (docs/mesh.md)
         log(f"predict: first on the {via_mesh} mesh, then back on the {mesh} mesh from that solution")
         warm_start = predict(subject, device, knee, pattern, warm_start, via_mesh, progress, cost, reference, log,
                              ipopt_options, collocation, symmetric, observed=observed, formulation=formulation)

@@ -69,7 +69,7 @@ class Prediction:
 
         Full precision, not rounded: a sweep hands each setting its warm start in this form, and on
         ``dense_support_fine`` a start rounded to 1e-9 took k_a = 20 deg from 288 iterations to none
-        converged in 1,500 (the solves are that sensitive to their start: README, Known limitations (1)).
+        converged in 1,500 (the solves are that sensitive to their start: docs/mesh.md, Local optima).
         """
         arr = lambda a: np.asarray(a, float).tolist()  # noqa: E731
         return {

@@ -186,7 +186,7 @@ DERIVATIVE_MODES = ("auto", "compiled", "expanded")
 COMPILED_MIN_POINTS = 64
 # The default stays CasADi's own: the derivatives agree to round-off, but that changes IPOPT's path, and on the
 # converged mesh's sweep the compiled path left k_a = 40 deg unconverged after 1,500 iterations where CasADi's
-# converged in 83 (README, speed under Sweeps). The staged routes were tuned on CasADi's paths.
+# converged in 83 (docs/performance.md). The staged routes were tuned on CasADi's paths.
 DEFAULT_DERIVATIVES = "expanded"
 
 
@@ -206,7 +206,7 @@ def derivative_mode(ocp: CrutchOCP) -> str:
 # has the wrong inertia, which on 20/16 is 62-94 % of iterations: 2.1-2.4 factorisations per iteration. It skips
 # the unregularised attempt once its degeneracy test (first iterations) has found the unregularised matrix
 # singular. One free variable that enters neither cost nor constraints makes it so; its step is always zero, so
-# the optimum is unchanged. Measured (converged mesh, compiled derivatives, README under Sweeps): 1.4 factorisations
+# the optimum is unchanged. Measured (converged mesh, compiled derivatives, docs/performance.md): 1.4 factorisations
 # per iteration, the locked knee in 437 iterations and 166 s instead of 509 and 215 s, to a neighbouring optimum
 # (objective +0.4 %, clearance +0.1 %); k_a = 20 and 30 deg then at the same optima as without. On 10/8 it cost
 # iterations (cold start 598 instead of 209), so it goes only where the compiled derivatives do.

@@ -45,7 +45,7 @@ MAX_SETTINGS = 48
 DEFAULT_PATTERN = "four_point_alternating"
 # meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting);
 # dense_support = four times the intervals per multiple support (the mesh study's, with symmetric and tolerance 1e-8)
-# dense_support_fine = dense_support halved: on it halving moved no measure by more than 1 % (README)
+# dense_support_fine = dense_support halved: on it halving moved no measure by more than 1 % (docs/mesh.md)
 MESHES = ("default", "coarse", "fine", "dense_support", "dense_support_fine")
 BASELINE_LABEL = "locked"
 # k_a has no device default; 30 deg (mid-range of the study's 20-50 deg) is used when only others are swept.

@@ -39,7 +39,7 @@ def flexed(sci_subject, locked):
 
     Straight from the locked knee IPOPT's path depends on round-off: with the compiled derivatives
     (derivatives.py, ``KAFO_DERIVATIVES=auto``) it ends in a neighbouring optimum (objective 0.048101, 2.63 cm)
-    where CasADi's own reached 0.048109 at 2.53 cm; through k_a = 20 deg both reach 0.048109 (README, speed
+    where CasADi's own reached 0.048109 at 2.53 cm; through k_a = 20 deg both reach 0.048109 (docs/performance.md, speed
     under Sweeps)."""
     ka20 = predict(sci_subject, knee=KneeTrajectory(k_a=20), mesh=MESH, warm_start=locked,
                    symmetric=True, ipopt_options=TIGHT)
