@@ -13,7 +13,8 @@ from typing import Callable, Mapping
 import numpy as np
 import pinocchio as pin
 
-from .knee import KneeSetting, describe_setting, is_locked_setting, knee_for_side, knee_setting_from_dict
+from .knee import (KneeSetting, PerLegKnee, describe_setting, is_locked_setting, knee_for_side,
+                   knee_setting_from_dict)
 from .measures import measures_between_nodes
 from .model import CrutchModel, build_model
 from .ocp import (Bounds, DEFAULT_COST, GRF_SLICES, HIPS, KNEES, MESH_SIZES, CrutchOCP, Guess, NodeFunctions, ProblemSpec,
@@ -163,6 +164,13 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         log(f"predict: {mesh} mesh, first the locked knee on the {start_mesh} mesh to start from")
         warm_start = predict(subject, device, None, pattern, None, start_mesh, progress, cost, reference, log,
                              ipopt_options, collocation, symmetric, observed=observed, formulation=formulation)
+        staged = warm_start
+    if warm_start is None and not symmetric and collocation == "trapezoidal" and not isinstance(knee, PerLegKnee):
+        # from the reference the full cycle wandered (coarse locked knee: objective 1.4 -> 273 after 380
+        # iterations, 6 min); its own half-cycle solution, mirrored, is a whole cycle to start from (docs/performance.md)
+        log("predict: full cycle, stage 1: the symmetric half cycle to start from")
+        warm_start = predict(subject, device, knee, pattern, None, mesh, progress, cost, reference, log,
+                             ipopt_options, collocation, True, observed=observed, formulation=formulation)
         staged = warm_start
     loose_options = _without_tolerance(ipopt_options)
     if warm_start is None and loose_options != (ipopt_options or {}):
@@ -327,7 +335,8 @@ def stage_records(stage: Prediction) -> list[dict]:
     Each keeps its measures, so a fine-mesh prediction shows what its coarser stage predicted."""
     earlier = list(stage.extra.get("stages", []))
     return earlier + [{"mesh": stage.mesh, "knee": describe_setting(knee_setting_from_dict(stage.knee)),
-                       "collocation": stage.extra.get("collocation", "trapezoidal"), "converged": stage.converged,
+                       "collocation": stage.extra.get("collocation", "trapezoidal"),
+                       "symmetric": bool(stage.extra.get("symmetric", False)), "converged": stage.converged,
                        "iterations": stage.iterations - sum(s["iterations"] for s in earlier),
                        "solve_time_s": stage.solve_time_s - sum(s["solve_time_s"] for s in earlier),
                        "objective": stage.extra.get("objective"),

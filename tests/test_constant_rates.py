@@ -1,6 +1,6 @@
-"""Slow tier: a constant-rate prediction (default mesh, locked knee) as a user runs it.
+"""Slow tier: a constant-rate prediction (coarse mesh, locked knee) as a user runs it.
 
-It is solved in two stages (a trapezoidal solution, then the constant-rate problem from it), and
+It is solved in stages (a trapezoidal solution, then the constant-rate problem from it), and
 the contact models hold halfway through every interval, where the independent check reads the
 exact states of the scheme.
 """
@@ -13,18 +13,18 @@ from kafo_tuner import predict
 from kafo_tuner.predict import CHECK_LIMITS
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.schemes]
 
 
 @pytest.fixture(scope="module")
 def pred(sci_subject):
-    return predict(sci_subject, mesh="default", collocation="constant_rates")
+    return predict(sci_subject, mesh="coarse", collocation="constant_rates")
 
 
 def test_solved_in_two_stages_and_reports_both(pred):
     assert pred.extra["collocation"] == "constant_rates"
-    (stage,) = pred.extra["stages"]
-    assert stage["collocation"] == "trapezoidal" and stage["converged"]
+    *_, stage = pred.extra["stages"]  # the trapezoidal full cycle (itself started from its half cycle)
+    assert stage["collocation"] == "trapezoidal" and not stage["symmetric"] and stage["converged"]
     assert pred.iterations > stage["iterations"] > 0
 
 

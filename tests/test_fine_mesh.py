@@ -1,4 +1,5 @@
-"""Slow tier: a fine-mesh locked-knee prediction as a user runs it (continued from the default mesh).
+"""Slow tier: a fine-mesh locked-knee prediction as a user runs it (continued from the default mesh, whose full
+cycle starts from its own half cycle).
 
 The fine mesh halves every interval of the default one. Started from the stored reference it took
 1,242 iterations, so ``predict`` solves the default mesh first and refines that solution. The stage
@@ -29,16 +30,18 @@ def _values(m: ClinicalMeasures) -> dict[str, float]:
 
 
 def test_continued_from_the_default_mesh_and_reports_that_stage(pred):
-    (stage,) = pred.extra["stages"]
-    assert stage["mesh"] == "default" and stage["knee"] == describe_setting(None) and stage["converged"]
+    half, stage = pred.extra["stages"]  # the default mesh's full cycle, started from its own half cycle
+    assert half["mesh"] == "default" and half["symmetric"] and half["converged"]
+    assert stage["mesh"] == "default" and not stage["symmetric"]
+    assert stage["knee"] == describe_setting(None) and stage["converged"]
     assert pred.mesh == "fine" and pred.q.shape[0] - 1 == 96  # every one of the default mesh's 48 intervals halved
-    assert pred.iterations > stage["iterations"] > 0
+    assert pred.iterations > stage["iterations"] + half["iterations"] > stage["iterations"] > 0
     assert pred.solve_time_s > stage["solve_time_s"] > 0
 
 
 def test_halving_the_interval_moves_the_locked_knee_little(pred):
     """Mesh convergence of the locked knee: every measure within 5 % of the default mesh's (2.1 % measured)."""
-    coarse = _values(ClinicalMeasures.model_validate(pred.extra["stages"][0]["measures"]))
+    coarse = _values(ClinicalMeasures.model_validate(pred.extra["stages"][-1]["measures"]))
     fine = _values(pred.measures)
     changes = {k: abs(fine[k] - coarse[k]) / abs(coarse[k]) for k in fine}
     assert max(changes.values()) < 0.05, changes
@@ -47,6 +50,6 @@ def test_halving_the_interval_moves_the_locked_knee_little(pred):
 def test_refinement_stayed_with_the_default_mesh_optimum(pred):
     """The objective (each mesh scaled by its own reference) moved by a few per cent, not to a worse optimum."""
     ref = pred.extra["refinement"]
-    assert ref["from_mesh"] == "default" and ref["objective_from"] == pred.extra["stages"][0]["objective"]
+    assert ref["from_mesh"] == "default" and ref["objective_from"] == pred.extra["stages"][-1]["objective"]
     assert ref["objective"] == pred.extra["objective"]
     assert abs(ref["objective_rise"]) < 0.05 and not ref["left_coarser_optimum"], ref  # -1.8 % measured

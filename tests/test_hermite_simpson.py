@@ -14,7 +14,7 @@ from kafo_tuner.predict import CHECK_LIMITS
 from kafo_tuner.results_store import ResultStore, cached_predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.schemes]
 
 
 @pytest.fixture(scope="module")

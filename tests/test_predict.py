@@ -17,7 +17,10 @@ from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, Subject, 
 from kafo_tuner.check import CHECK_LIMITS, point_errors, stacked_grf
 from kafo_tuner.results_store import ResultStore, cached_predict
 from kafo_tuner.solve import INFEASIBLE_STATUSES
+from kafo_tuner.observed import default_observed
 from kafo_tuner.opensim_files import read_storage
+from kafo_tuner.patterns import load_pattern
+from kafo_tuner.reference import get_reference
 from kafo_tuner.prediction import ROTATIONAL
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
@@ -117,8 +120,11 @@ def test_failed_solve_is_reported_not_raised(sci_subject, locked):
     "not converged", with the torque the last iterate's motion demands at knees and hips (Pinocchio) reported.
     """
     weak = Device(knee_motor_peak_torque_nm=1.0)
+    # the stored locked-knee reference (the weak motor's own would be computed from scratch: minutes)
+    reference = get_reference(build_model(sci_subject), load_pattern("four_point_alternating"),
+                              observed=default_observed(sci_subject))
     pred = predict(sci_subject, weak, knee=KneeTrajectory(k_a=50), mesh="coarse", warm_start=locked,
-                   ipopt_options={"ipopt.max_iter": 150})
+                   ipopt_options={"ipopt.max_iter": 150}, reference=reference)
     assert not pred.converged and not pred.usable
     if pred.status in INFEASIBLE_STATUSES:
         assert "k_a=50" in pred.infeasible_reason and pred.status in pred.infeasible_reason
