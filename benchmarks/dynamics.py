@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 
 from kafo_tuner import Subject, build_model
+from kafo_tuner.dynamics import symbolic_model
 from timing import seconds_per_call
 
 
@@ -25,7 +26,7 @@ def main() -> None:
     model = build_model(Subject(mass_kg=72, height_m=1.72, sex="male"))
     t_build = time.perf_counter() - t0
     t0 = time.perf_counter()
-    f = model.symbolic.inverse_dynamics
+    f = symbolic_model(model).inverse_dynamics
     t_sym = time.perf_counter() - t0
     x = [ca.SX.sym(n, *s) for n, s in (("q", (31, 1)), ("qd", (31, 1)), ("qdd", (31, 1)), ("W", (6, 4)))]
     tau = f(*x)

@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from .contact import crutch_tip_force, foot_unit_force
+from .dynamics import symbolic_model
 from .interpolation import hermite
 from .knee import KneeSetting, describe_setting, knee_for_side, knee_setting_from_dict
 from .model import CrutchModel, build_model
@@ -85,7 +86,7 @@ def point_errors(model: CrutchModel, data, q: np.ndarray, qd: np.ndarray, qdd: n
             err["contact_moment_mismatch_nm"] = max(err["contact_moment_mismatch_nm"], moment_mismatch)
         else:
             err["swing_contact_force_n"] = max(err["swing_contact_force_n"], float(np.max(np.abs(model_f))))
-        jid = model.pin.getJointId(model.symbolic._wrench_joint(c))
+        jid = model.pin.getJointId(symbolic_model(model)._wrench_joint(c))
         fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(F, M))
     demanded = model.from_pin(pin.rnea(model.pin, data, qp, vp, ap, fext))
     err["contact_mismatch_n"] = max(err["contact_force_mismatch_n"], err["contact_moment_mismatch_nm"])

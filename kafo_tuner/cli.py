@@ -90,12 +90,13 @@ def format_validation_error(err: ValidationError) -> str:
 def cmd_model(args: argparse.Namespace) -> int:
     """Build the subject's model, print its summary, optionally write the .osim."""
     from .model import build_model
+    from .osim import write_osim
 
     subject, device = subject_and_device(args)
     model = build_model(subject, device)
     print(model.summary())
     if args.osim:
-        model.write_osim(args.osim)
+        write_osim(model, args.osim)
         print(f"wrote {args.osim}")
     return 0
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Mapping
+from weakref import WeakKeyDictionary
 
 import casadi as ca
 import numpy as np
@@ -269,3 +270,29 @@ class SymbolicModel:
         for (_, _, c, lin, ang) in parts:
             h = h + ang + ca.cross(c - com, lin)
         return ca.Function("centroidal_angular_momentum", [q, qd], [h], ["q", "qd"], ["h"])
+
+
+_SYMBOLIC: "WeakKeyDictionary[CrutchModel, SymbolicModel]" = WeakKeyDictionary()
+
+
+def symbolic_model(model: "CrutchModel") -> SymbolicModel:
+    """The model's CasADi functions (inverse dynamics, points, momenta), built once per model instance."""
+    sym = _SYMBOLIC.get(model)
+    if sym is None:
+        sym = _SYMBOLIC[model] = SymbolicModel(model)
+    return sym
+
+
+def inverse_dynamics(model: "CrutchModel", q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                     wrenches: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+    """Generalized forces (31, coordinate order; N and N m) for a motion and external wrenches, gravity included.
+
+    ``wrenches`` maps a name of ``model.wrench_bodies`` to a world-frame ``[fx, fy, fz, mx, my, mz]`` with the
+    moment about the world origin. Evaluated through the CasADi function the optimal control problem uses."""
+    w = np.zeros((6, len(model.wrench_bodies)))
+    for name, wrench in (wrenches or {}).items():
+        if name not in model.wrench_bodies:
+            raise ValueError(f"unknown wrench body {name!r}; expected one of {model.wrench_bodies}")
+        w[:, model.wrench_bodies.index(name)] = np.asarray(wrench, dtype=float).reshape(6)
+    tau = symbolic_model(model).inverse_dynamics(q, qd, qdd, w)
+    return np.asarray(tau, dtype=float).reshape(-1)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Iterable, Mapping, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -22,9 +22,6 @@ import pinocchio as pin
 from .anthropometry import SegmentParameters, joint_geometry, segment_parameters
 from .data import load_json
 from .subject import Device, Subject
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .dynamics import SymbolicModel
 
 GRAVITY = np.array([0.0, -9.81, 0.0])
 SIDES = ("r", "l")
@@ -61,7 +58,7 @@ class Point:
     offset: np.ndarray
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: its symbolic functions are cached per instance (dynamics.py)
 class CrutchModel:
     """Built model: Pinocchio model, coordinate order, segments, named points and the devices."""
 
@@ -169,30 +166,6 @@ class CrutchModel:
         v_local = self.data.v[jid]
         return self.data.oMi[jid].rotation @ (v_local.linear + np.cross(v_local.angular, p.offset))
 
-    # ----- dynamics -----------------------------------------------------------------------
-    @cached_property
-    def symbolic(self) -> "SymbolicModel":
-        """CasADi functions of this model (inverse dynamics, points, momenta), built once."""
-        from .dynamics import SymbolicModel
-
-        return SymbolicModel(self)
-
-    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-                         wrenches: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
-        """Generalized forces (31, coordinate order; N and N m) for a motion and external wrenches.
-
-        ``wrenches`` maps a name of ``wrench_bodies`` to a world-frame wrench
-        ``[fx, fy, fz, mx, my, mz]`` with the moment about the world origin. Gravity included.
-        Evaluated through the same CasADi function the optimal control problem uses.
-        """
-        w = np.zeros((6, len(self.wrench_bodies)))
-        for name, wrench in (wrenches or {}).items():
-            if name not in self.wrench_bodies:
-                raise ValueError(f"unknown wrench body {name!r}; expected one of {self.wrench_bodies}")
-            w[:, self.wrench_bodies.index(name)] = np.asarray(wrench, dtype=float).reshape(6)
-        tau = self.symbolic.inverse_dynamics(q, qd, qdd, w)
-        return np.asarray(tau, dtype=float).reshape(-1)
-
     def summary(self) -> str:
         """Human-readable description: segments with masses, coordinates, named points."""
         lines = [f"kafo-tuner model: {self.subject.sex}, {self.subject.mass_kg:g} kg, "
@@ -204,12 +177,6 @@ class CrutchModel:
         lines.append(f"coordinates ({self.nq}): " + ", ".join(self.coordinates))
         lines.append(f"named points: {len(self.points)} (foot units, toes, foot midpoints, crutch tips)")
         return "\n".join(lines)
-
-    def write_osim(self, path: str) -> None:
-        """Write this model as an OpenSim 4 ``.osim`` file (same coordinate names)."""
-        from .osim import write_osim
-
-        write_osim(self, path)
 
 
 # ----- construction -----------------------------------------------------------------------

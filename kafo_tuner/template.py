@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from .dynamics import inverse_dynamics, symbolic_model
 from .model import CrutchModel, point_wrench
 from .observed import ObservedGait
 from .ocp import GRF_SLICES, KNEES, N_GRF, Guess, Mesh
@@ -130,7 +131,7 @@ def inverse_kinematics(model: CrutchModel, mesh: Mesh, targets: GaitTargets, tim
     names = tuple(sole["r"] + sole["l"] + ["foot_mid_r", "foot_mid_l", "toe_r", "toe_l", "heel_r", "heel_l",
                                            "crutch_tip_r", "crutch_tip_l"])
     col = {n: i for i, n in enumerate(names)}
-    fk = model.symbolic.points(names)
+    fk = symbolic_model(model).points(names)
     qnom = nominal_pose(model)
     v = targets.speed_m_s
     tx = model.coordinate_index("pelvis_tx")
@@ -219,7 +220,7 @@ def balanced_guess(model: CrutchModel, mesh: Mesh, times: np.ndarray, q: np.ndar
     tx = model.coordinate_index("pelvis_tx")
     qd, qdd, jerk = periodic_derivatives(times, q, stride_m, tx)
     N = len(times) - 1
-    com = np.array([np.array(model.symbolic.center_of_mass(q[k], qd[k])[0]).ravel() for k in range(N + 1)])
+    com = np.array([np.array(symbolic_model(model).center_of_mass(q[k], qd[k])[0]).ravel() for k in range(N + 1)])
     T = times[-1] - times[0]
     com_detr = com.copy()
     com_detr[:, 0] -= stride_m / T * (times - times[0])
@@ -244,7 +245,7 @@ def balanced_guess(model: CrutchModel, mesh: Mesh, times: np.ndarray, q: np.ndar
             else:
                 tip = model.point_position(model.crutch_tip_name(side), q[k])
                 W[c] = point_wrench(F, tip - np.array([0, model.device.crutch_tip_radius_m, 0]))
-        tau[k] = model.inverse_dynamics(q[k], qd[k], qdd[k], W)[6:]
+        tau[k] = inverse_dynamics(model, q[k], qd[k], qdd[k], W)[6:]
     taud = periodic_derivatives(times, np.column_stack([tau, np.zeros((N + 1, 6))]), 0.0, 25)[0][:, :25]
     durations = np.array([times[sum(s.n for s in mesh.segments[:i + 1])] - times[sum(s.n for s in mesh.segments[:i])]
                           for i in range(len(mesh.segments))])

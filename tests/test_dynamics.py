@@ -8,6 +8,7 @@ import pinocchio as pin
 import pytest
 
 from kafo_tuner.model import COORDINATES, point_wrench
+from kafo_tuner.dynamics import inverse_dynamics, symbolic_model
 
 
 def _random_state(rng, n=31):
@@ -21,7 +22,7 @@ def _pin_fext(model, data, W):
     for _ in range(model.pin.njoints):
         fext.append(pin.Force.Zero())
     for k, body in enumerate(model.wrench_bodies):
-        jid = model.pin.getJointId(model.symbolic._wrench_joint(body))
+        jid = model.pin.getJointId(symbolic_model(model)._wrench_joint(body))
         fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(W[:3, k], W[3:, k]))
     return fext
 
@@ -34,7 +35,7 @@ def test_rnea_matches_pinocchio_with_external_wrenches(model_name, request):
     for _ in range(20):
         q, qd, qdd = _random_state(rng)
         W = rng.normal(0, 200.0, (6, 4))
-        tau = model.inverse_dynamics(q, qd, qdd, dict(zip(model.wrench_bodies, W.T)))
+        tau = inverse_dynamics(model, q, qd, qdd, dict(zip(model.wrench_bodies, W.T)))
         pin.forwardKinematics(model.pin, data, model.to_pin(q))
         ref = pin.rnea(model.pin, data, model.to_pin(q), model.to_pin(qd), model.to_pin(qdd),
                        _pin_fext(model, data, W))
@@ -53,7 +54,7 @@ def test_coordinates_named_and_ordered(sci_model):
 def test_static_weight_is_carried_by_pelvis_residual(sci_model):
     """Standing still with no contact: the pelvis vertical residual equals the total weight."""
     z = np.zeros(31)
-    tau = sci_model.inverse_dynamics(z, z, z)
+    tau = inverse_dynamics(sci_model, z, z, z)
     assert tau[COORDINATES.index("pelvis_ty")] == pytest.approx(sci_model.body_weight_n, rel=1e-12)
     assert abs(tau[COORDINATES.index("pelvis_tx")]) < 1e-9 and abs(tau[COORDINATES.index("pelvis_tz")]) < 1e-9
 
@@ -61,10 +62,10 @@ def test_static_weight_is_carried_by_pelvis_residual(sci_model):
 def test_ground_reaction_equal_to_weight_cancels_pelvis_force(sci_model):
     """Newton: a vertical force equal to the weight under the CoM leaves no pelvis force or moment."""
     z = np.zeros(31)
-    com, _ = sci_model.symbolic.center_of_mass(z, z)
+    com, _ = symbolic_model(sci_model).center_of_mass(z, z)
     f = np.array([0.0, sci_model.body_weight_n, 0.0])
     wrench = point_wrench(f, np.array(com).ravel())
-    tau = sci_model.inverse_dynamics(z, z, z, {"foot_r": wrench})
+    tau = inverse_dynamics(sci_model, z, z, z, {"foot_r": wrench})
     np.testing.assert_allclose(tau[:6], 0.0, atol=1e-9)
 
 
@@ -73,7 +74,7 @@ def test_points_and_momenta_match_pinocchio(sci_model):
     rng = np.random.default_rng(2)
     data = model.pin.createData()
     names = tuple(model.points)
-    pts = model.symbolic.points(names)
+    pts = symbolic_model(model).points(names)
     for _ in range(10):
         q, qd, _ = _random_state(rng)
         P, V = (np.array(x) for x in pts(q, qd))
@@ -82,18 +83,18 @@ def test_points_and_momenta_match_pinocchio(sci_model):
             np.testing.assert_allclose(V[:, k], model.point_velocity(name, q, qd), atol=1e-12)
         qp, vp = model.to_pin(q), model.to_pin(qd)
         pin.forwardKinematics(model.pin, data, qp, vp)
-        L = np.array(model.symbolic.segment_angular_momenta(q, qd))
-        for k, body in enumerate(model.symbolic.body_names):
+        L = np.array(symbolic_model(model).segment_angular_momenta(q, qd))
+        for k, body in enumerate(symbolic_model(model).body_names):
             jid = model.pin.getJointId(body)
             inertia = model.pin.inertias[jid]
             h = inertia * data.v[jid]                       # local momentum about joint origin
             ang_com = h.angular - np.cross(inertia.lever, h.linear)
             np.testing.assert_allclose(L[:, k], data.oMi[jid].rotation @ ang_com, atol=1e-10)
         pin.computeCentroidalMomentum(model.pin, data, qp, vp)
-        com, vcom = model.symbolic.center_of_mass(q, qd)
+        com, vcom = symbolic_model(model).center_of_mass(q, qd)
         np.testing.assert_allclose(np.array(com).ravel(), pin.centerOfMass(model.pin, data, qp), atol=1e-12)
         np.testing.assert_allclose(np.array(vcom).ravel() * model.total_mass_kg, data.hg.linear, atol=1e-10)
-        hg = np.array(model.symbolic.centroidal_angular_momentum(q, qd)).ravel()
+        hg = np.array(symbolic_model(model).centroidal_angular_momentum(q, qd)).ravel()
         np.testing.assert_allclose(hg, data.hg.angular, atol=1e-10)
 
 
@@ -105,7 +106,7 @@ def test_total_mass_is_subject_plus_devices(sci_model, sci_subject):
 
 def test_symbolic_dynamics_has_exact_derivatives(sci_model):
     """The Jacobian of the SX RNEA equals the mass matrix (d tau / d qdd = M(q)) from Pinocchio's CRBA."""
-    f = sci_model.symbolic.inverse_dynamics
+    f = symbolic_model(sci_model).inverse_dynamics
     q = ca.SX.sym("q", 31)
     qd = ca.SX.sym("qd", 31)
     qdd = ca.SX.sym("qdd", 31)

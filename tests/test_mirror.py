@@ -13,6 +13,7 @@ import pinocchio as pin
 import pytest
 
 from kafo_tuner import KneeTrajectory, PerLegKnee, predict
+from kafo_tuner.dynamics import symbolic_model
 from kafo_tuner.model import COORDINATES
 from kafo_tuner.mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
 from kafo_tuner.ocp import GRF_SLICES, Guess, build_mesh
@@ -60,7 +61,7 @@ def test_mirrored_motion_mirrors_pinocchio_inverse_dynamics(sci_model):
         for _ in range(model.njoints):
             fext.append(pin.Force.Zero())
         for body, w in wrenches.items():
-            jid = model.getJointId(sci_model.symbolic._wrench_joint(body))
+            jid = model.getJointId(symbolic_model(sci_model)._wrench_joint(body))
             fext[jid] = fext[jid] + data.oMi[jid].actInv(pin.Force(w[:3], w[3:]))
         return sci_model.from_pin(pin.rnea(model, data, sci_model.to_pin(q), sci_model.to_pin(qd),
                                            sci_model.to_pin(qdd), fext))

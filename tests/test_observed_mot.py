@@ -37,7 +37,7 @@ import pytest
 
 from kafo_tuner.model import COORDINATES
 from kafo_tuner.observed import ObservedGait
-from kafo_tuner.osim import coordinate_range
+from kafo_tuner.osim import coordinate_range, write_osim
 
 IK_SCRIPT = Path(__file__).with_name("opensim_ik.py")
 ROWS = 31
@@ -89,7 +89,7 @@ def ik_run(sci_model, tmp_path_factory):
         assert lo <= q[:, j].min() and q[:, j].max() <= hi, name
     hold = [n for n in names if n.startswith(UPPER_BODY)]
     model_path, states_path = tmp / "sci.osim", tmp / "states.npz"
-    sci_model.write_osim(str(model_path))
+    write_osim(sci_model, str(model_path))
     np.savez(states_path, time=time, coordinates=np.array(names), q=q, hold=np.array(hold))
     done = subprocess.run([sys.executable, str(IK_SCRIPT), str(model_path), str(states_path), str(tmp)],
                           capture_output=True, text=True, timeout=300)

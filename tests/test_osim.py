@@ -25,8 +25,9 @@ import pinocchio as pin
 import pytest
 
 from kafo_tuner import Device, Subject, build_model
+from kafo_tuner.dynamics import inverse_dynamics
 from kafo_tuner.model import Segment
-from kafo_tuner.osim import _xyz_body_fixed, osim_structure
+from kafo_tuner.osim import _xyz_body_fixed, osim_structure, write_osim
 
 ORACLE = Path(__file__).with_name("opensim_oracle.py")
 HAVE_OPENSIM = importlib.util.find_spec("opensim") is not None  # finds it without importing it
@@ -105,7 +106,7 @@ def exported(tmp_path_factory):
     for k, (name, (subject, device)) in enumerate(CASES.items()):
         model = build_model(subject, device) if subject is not None else _rotated_model()
         osim_path, states_path, out_path = tmp / f"{name}.osim", tmp / f"{name}_states.npz", tmp / f"{name}_out.npz"
-        model.write_osim(str(osim_path))
+        write_osim(model, str(osim_path))
         states = _states(model, seed=100 + k)
         np.savez(states_path, coordinates=np.array(model.coordinates), **states)
         cases[name] = {"model": model, "states": states, "osim": osim_path, "out": out_path}
@@ -144,7 +145,7 @@ def test_structure_mapping():
 def test_xml_content(tmp_path):
     model = build_model(*CASES["female_54kg_1.62m"])
     path = tmp_path / "model.osim"
-    model.write_osim(str(path))
+    write_osim(model, str(path))
     root = ET.parse(path).getroot()
     assert root.tag == "OpenSimDocument" and root.get("Version") == "40000"
     mdl = root.find("Model")
@@ -192,7 +193,7 @@ def test_opensim_inverse_dynamics_equals_model(oracle, case):
     model, states, tau_osim = c["model"], c["states"], c["result"]["tau"]
     data = model.pin.createData()
     for k, (q, qd, qdd) in enumerate(zip(states["q"], states["qd"], states["qdd"])):
-        tau = model.inverse_dynamics(q, qd, qdd)
+        tau = inverse_dynamics(model, q, qd, qdd)
         tau_pin = model.from_pin(pin.rnea(model.pin, data, model.to_pin(q), model.to_pin(qd), model.to_pin(qdd)))
         for label, ref in (("CrutchModel.inverse_dynamics", tau), ("pinocchio.rnea", tau_pin)):
             err = np.abs(tau_osim[k] - ref)

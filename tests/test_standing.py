@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from kafo_tuner import Subject, build_model, contact
+from kafo_tuner.dynamics import inverse_dynamics, symbolic_model
 from kafo_tuner.model import point_wrench
 
 G = 9.81
@@ -50,7 +51,7 @@ class Standing:
         self.lbx, self.ubx = self._bounds()
         self.nominal = self._nominal_posture()
         self.forces, self.wrenches = self._contact_forces()
-        self.tau = model.symbolic.inverse_dynamics(self.q, self.zero, self.zero, self.wrenches)
+        self.tau = symbolic_model(model).inverse_dynamics(self.q, self.zero, self.zero, self.wrenches)
         self.solution, self.stats = self._equilibrium()
         self.evaluate = ca.Function("evaluate", [self.q],
                                     [self.tau[:6], self.wrenches, ca.horzcat(*self.forces.values())])
@@ -88,7 +89,7 @@ class Standing:
         lbx[arm], ubx[arm] = -np.inf, np.inf
         residuals = []
         for s, lateral in zip(SIDES, (1.0, -1.0)):
-            tip, _ = self.model.symbolic.point(self.model.crutch_tip_name(s))(self.q, self.zero)
+            tip, _ = symbolic_model(self.model).point(self.model.crutch_tip_name(s))(self.q, self.zero)
             target = [TIP_TARGET_FORWARD_M, self.radius - TIP_TARGET_DEPTH_M, lateral * TIP_TARGET_LATERAL_M]
             residuals.append(tip - ca.DM(target))
         solver = ca.nlpsol("tips_ik", "ipopt", {"x": self.q, "f": ca.sumsqr(self.q - base),
@@ -103,13 +104,13 @@ class Standing:
         for s in SIDES:
             wrench = ca.SX.zeros(6)
             for name in model.foot_unit_names(s):
-                p, v = model.symbolic.point(name)(self.q, self.zero)
+                p, v = symbolic_model(model).point(name)(self.q, self.zero)
                 forces[name] = contact.foot_unit_force_function(model.foot_unit_group(name))(p, v)
                 wrench += point_wrench(forces[name], p)
             columns.append(wrench)
         for s in SIDES:
             name = model.crutch_tip_name(s)
-            p, v = model.symbolic.point(name)(self.q, self.zero)
+            p, v = symbolic_model(model).point(name)(self.q, self.zero)
             forces[name] = contact.crutch_tip_force_function(self.radius)(p, v)
             columns.append(point_wrench(forces[name], contact.crutch_tip_contact_point(p, self.radius)))
         assert model.wrench_bodies == ("foot_r", "foot_l", "crutch_r", "crutch_l")
@@ -172,7 +173,7 @@ def test_numeric_inverse_dynamics_agrees_that_the_pose_is_static(standing):
         p = model.point_position(model.crutch_tip_name(s), q)
         f = contact.crutch_tip_force(standing.radius, p, np.zeros(3))
         wrenches[f"crutch_{s}"] = point_wrench(f, contact.crutch_tip_contact_point(p, standing.radius))
-    tau = model.inverse_dynamics(q, np.zeros(len(q)), np.zeros(len(q)), wrenches)
+    tau = inverse_dynamics(model, q, np.zeros(len(q)), np.zeros(len(q)), wrenches)
     assert np.abs(tau[:6]).max() < 1e-5 * standing.weight
 
 
