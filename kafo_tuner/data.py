@@ -1,4 +1,5 @@
-"""Locating and reading the project's data files under ``models/``."""
+"""Where the project's files are: the data under ``models/`` (read here) and the cache of computed results,
+references and compiled derivatives (the two deployment paths, each read from the environment here only)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,12 @@ def models_dir() -> Path:
     """Root of the data directory: ``$KAFO_MODELS_DIR`` if set, else the repository's ``models/``."""
     override = os.environ.get("KAFO_MODELS_DIR")
     return Path(override) if override else _REPO_MODELS
+
+
+def cache_root() -> Path:
+    """Cache directory: ``$KAFO_CACHE_DIR``, else ``~/.cache/kafo-tuner``."""
+    override = os.environ.get("KAFO_CACHE_DIR")
+    return Path(override).expanduser() if override else Path.home() / ".cache" / "kafo-tuner"
 
 
 @lru_cache(maxsize=None)

@@ -32,6 +32,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from .data import cache_root
 from .ocp import CrutchOCP, NodeFunctions
 
 GENERATOR_VERSION = "1"  # bump when the generated functions change: the disk cache is keyed on it
@@ -41,7 +42,7 @@ FLAGS_ENV = "KAFO_NODE_CFLAGS"
 
 def cache_dir() -> Path:
     """Where compiled node libraries are kept: ``$KAFO_CACHE_DIR/compiled`` (default ``~/.cache/kafo-tuner``)."""
-    return Path(os.environ.get("KAFO_CACHE_DIR", Path.home() / ".cache" / "kafo-tuner")) / "compiled"
+    return cache_root() / "compiled"
 
 
 def compiler() -> str | None:

@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from .data import models_dir
+from .data import cache_root, models_dir
 from .interpolation import hermite
 from .model import CrutchModel
 from .observed import ObservedGait
@@ -91,7 +91,7 @@ def reference_key(model: CrutchModel, pattern: CrutchPattern, mesh: str, observe
 
 def cache_dir() -> Path:
     """Where computed references and results are cached."""
-    return Path(os.environ.get("KAFO_CACHE_DIR", Path.home() / ".cache" / "kafo-tuner"))
+    return cache_root()
 
 
 def _stored_paths(key: str) -> list[Path]:

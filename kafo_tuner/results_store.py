@@ -26,17 +26,16 @@ from typing import Any, Mapping
 
 from pydantic import BaseModel
 
-CACHE_ENV = "KAFO_CACHE_DIR"
+from .data import cache_root
+
 KEY_SCHEMA = "kafo-prediction-key/1"
 _PACKAGE_DIR = Path(__file__).resolve().parent
 # Modules that shape only presentation or orchestration; editing them keeps stored results valid.
-_NOT_RESULT_DETERMINING = {"__init__.py", "sweep.py", "results_store.py", "dashboard.py", "cli.py"}
+_NOT_RESULT_DETERMINING = {"__init__.py", "sweep.py", "sweep_grid.py", "sweep_results.py", "runners.py", "restarts.py",
+                           "results_store.py", "dashboard.py", "cli.py"}
 
 
-def default_cache_dir() -> Path:
-    """Cache directory: ``$KAFO_CACHE_DIR``, else ``~/.cache/kafo-tuner``."""
-    override = os.environ.get(CACHE_ENV)
-    return Path(override).expanduser() if override else Path.home() / ".cache" / "kafo-tuner"
+default_cache_dir = cache_root  # the results cache's root (data.py reads the environment)
 
 
 def _digest_files(paths: list[Path], root: Path) -> str:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from kafo_tuner import KneeTrajectory, PerLegKnee
-from kafo_tuner import ocp
-from kafo_tuner.ocp import add_study_mesh, build_mesh, coarser_mesh, finer_mesh
+from kafo_tuner import mesh as mesh_module
+from kafo_tuner.mesh import add_study_mesh, build_mesh, coarser_mesh, finer_mesh
 from kafo_tuner.patterns import load_pattern
 
 PATTERN = load_pattern("four_point_alternating")
@@ -35,8 +35,8 @@ def test_meshes_without_a_halving_have_no_finer_mesh():
 
 def test_a_study_mesh_has_its_sizes_per_phase_and_its_halving(monkeypatch):
     """``add_study_mesh(16, 8)``: 16 intervals in every swing (knee cycle and rest), 8 per multiple support."""
-    monkeypatch.setattr(ocp, "MESH_SIZES", dict(ocp.MESH_SIZES))
-    monkeypatch.setattr(ocp, "_HALVED", dict(ocp._HALVED))
+    monkeypatch.setattr(mesh_module, "MESH_SIZES", dict(mesh_module.MESH_SIZES))
+    monkeypatch.setattr(mesh_module, "_HALVED", dict(mesh_module._HALVED))
     name, halved = add_study_mesh(16, 8)
     assert (name, halved) == ("study_16x8", "study_16x8_halved") == add_study_mesh(16, 8)
     assert coarser_mesh(halved) == name and finer_mesh(name) == halved
