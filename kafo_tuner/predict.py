@@ -169,9 +169,13 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         # from the reference the full cycle wandered (coarse locked knee: objective 1.4 -> 273 after 380
         # iterations, 6 min); its own half-cycle solution, mirrored, is a whole cycle to start from (docs/performance.md)
         log("predict: full cycle, stage 1: the symmetric half cycle to start from")
-        warm_start = predict(subject, device, knee, pattern, None, mesh, progress, cost, reference, log,
-                             ipopt_options, collocation, True, observed=observed, formulation=formulation)
-        staged = warm_start
+        half = predict(subject, device, knee, pattern, None, mesh, progress, cost, reference, log,
+                       ipopt_options, collocation, True, observed=observed, formulation=formulation)
+        staged = half  # its work is this prediction's either way
+        if half.converged:
+            warm_start = half
+        else:
+            log(f"predict: the half cycle did not converge ({half.status}); the full cycle starts from the reference")
     loose_options = _without_tolerance(ipopt_options)
     if warm_start is None and loose_options != (ipopt_options or {}):
         # a tighter tolerance than the default, from the reference: straight to 1e-8 took 751 iterations (locked

@@ -113,6 +113,17 @@ def test_a_prediction_via_another_mesh_ends_on_its_own_mesh_and_counts_both_solv
     assert not back.converged and not back.usable
 
 
+def test_full_cycle_starts_from_its_half_cycle_only_when_that_converged(sci_subject):
+    """Cut at 3 iterations, the half-cycle stage stops unconverged: the full cycle is then started from the
+    reference, not from that iterate, and both solves count as the prediction's work."""
+    lines: list[str] = []
+    pred = predict(sci_subject, mesh="coarse", ipopt_options={"ipopt.max_iter": 3}, log=lines.append)
+    (half,) = pred.extra["stages"]
+    assert half["symmetric"] and not half["converged"] and half["iterations"] == 3
+    assert pred.iterations == 6 and not pred.converged and not pred.extra["symmetric"]
+    assert any("the full cycle starts from the reference" in line for line in lines), lines
+
+
 def test_failed_solve_is_reported_not_raised(sci_subject, locked):
     """A solve that stops early (a 1 N m motor, 50 degrees, 150 iterations) is an answer, flagged, not a verdict.
 
