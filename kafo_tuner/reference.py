@@ -89,13 +89,8 @@ def reference_key(model: CrutchModel, pattern: CrutchPattern, mesh: str, observe
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def cache_dir() -> Path:
-    """Where computed references and results are cached."""
-    return cache_root()
-
-
 def _stored_paths(key: str) -> list[Path]:
-    return [models_dir() / "references" / f"{key}.npz", cache_dir() / "references" / f"{key}.npz"]
+    return [models_dir() / "references" / f"{key}.npz", cache_root() / "references" / f"{key}.npz"]
 
 
 HIP_SAMPLES_PER_INTERVAL = 8  # the torque curve between the reference's nodes is sampled this often for its peaks
