@@ -56,10 +56,10 @@ SWEEP_EXAMPLES = {
     "k_a sweep": {"summary": "Maximum knee flexion 20-50 deg (the study's sweep)", "value": {
         "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male", "hip_capacity": 0.8},
         "device": {"knee_motor_peak_torque_nm": 34.0}, "grid": {"k_a": [20, 30, 40, 50]},
-        "pattern": "four_point_alternating", "mesh": "default"}},
-    "two parameters": {"summary": "k_a x t_c, coarse mesh for a quick look", "value": {
+        "pattern": "four_point_alternating", "settings": {"preset": "clinician"}}},
+    "two parameters": {"summary": "k_a x t_c, the preview preset for a quick look", "value": {
         "subject": {"mass_kg": 54.0, "height_m": 1.62, "sex": "female"}, "grid": {"k_a": [30, 40], "t_c": [0.6, 0.7]},
-        "mesh": "coarse"}},
+        "settings": {"preset": "preview"}}},
     "invalid": {"summary": "Refused with 422: knee phase not monotonic", "value": {
         "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}, "grid": {"k_a": [30], "k_s": [3.0]}}},
 }

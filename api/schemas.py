@@ -6,11 +6,13 @@ from datetime import datetime, timezone
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic.json_schema import SkipJsonSchema
 
 from kafo_tuner.formulation import Formulation
 from kafo_tuner.observed import ObservedGait
 from kafo_tuner.knee import KneeTrajectory
 from kafo_tuner.patterns import available_patterns
+from kafo_tuner.settings import SolveSettings
 from kafo_tuner.subject import Device, Subject
 from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, LegGrid, SweepGrid, SweepResult,
                               Thresholds, planned_predictions, require_valid)
@@ -112,6 +114,39 @@ class StrictSweepGrid(SweepGrid):
         return self
 
 
+LEGACY_SETTINGS = ("mesh", "symmetric", "tolerance", "restarts", "max_iterations")
+
+
+class SettingsInput(SolveSettings):
+    """How to solve, as the API offers it: the sweep's meshes, trapezoidal collocation, at most
+    ``MAX_ITERATIONS`` per solve; no raw IPOPT options (they can write files)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+    mesh: Literal[MESHES] = Field("default", description=SolveSettings.model_fields["mesh"].description)  # type: ignore[valid-type]
+    collocation: Literal["trapezoidal"] = Field("trapezoidal", description="A sweep solves trapezoidal.")
+    via_mesh: SkipJsonSchema[None] = None
+    max_iterations: int | None = Field(None, ge=1, le=MAX_ITERATIONS, description=(
+        f"IPOPT iterations per solve (default 1,500, at most {MAX_ITERATIONS:,}). A knee setting stopped "
+        "unconverged is solved once more from the locked knee (or its next neighbour), and both are reported."))
+    ipopt_options: SkipJsonSchema[dict[str, float | int | str]] = Field(default_factory=dict)
+
+    @field_validator("ipopt_options")
+    @classmethod
+    def _no_raw_options(cls, value: dict) -> dict:
+        if value:
+            raise ValueError("raw IPOPT options are not offered by the API")
+        return value
+
+    @field_validator("linear_solver")
+    @classmethod
+    def _loadable(cls, value: str) -> str:
+        from kafo_tuner.solve import linear_solver_options
+
+        linear_solver_options(value)  # an HSL solver without the site's library: 422 now, not a failed sweep
+        return value
+
+
 class SweepRequest(BaseModel):
     """What to predict: the patient, the devices, the knee settings to try and the crutch pattern."""
 
@@ -119,7 +154,7 @@ class SweepRequest(BaseModel):
         "subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male", "hip_capacity": 0.8},
         "device": {"knee_motor_peak_torque_nm": 34.0},
         "grid": {"k_a": [20, 30, 40, 50]},
-        "pattern": DEFAULT_PATTERN, "mesh": "default"}]})
+        "pattern": DEFAULT_PATTERN, "settings": {"preset": "preview"}}]})
 
     subject: SubjectInput
     device: DeviceInput = Field(default_factory=DeviceInput,
@@ -127,25 +162,9 @@ class SweepRequest(BaseModel):
     grid: StrictSweepGrid
     pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
                          json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
-    mesh: Literal["default", "coarse", "fine", "dense_support", "dense_support_fine"] = Field(
-        "default", description="Collocation mesh: 'default'; 'coarse' (fast, less accurate preview); 'fine' "
-                               "(every default interval halved, several minutes a setting); 'dense_support' "
-                               "(four times the intervals while both feet and both crutches are down; the mesh "
-                               "study's, with symmetric and tolerance 1e-8); or 'dense_support_fine' (that mesh "
-                               "halved, where halving again moved no measure by more than 1 %; symmetric, 1e-8).")
-    symmetric: bool = Field(False, description="Solve each prediction's first half cycle only; the second is its "
-                                               "mirror image, so left and right measures are equal. Needs one knee "
-                                               "trajectory for both legs.")
-    tolerance: float = Field(1e-4, gt=0, le=1e-2, description="IPOPT's tolerance for every prediction: 1e-4 by "
-                                                              "default; 1e-8 with the dense_support meshes and "
-                                                              "symmetric, as in the mesh study (slower).")
-    restarts: bool = Field(False, description="Solve every prediction again from other starts (the locked knee, "
-                                              "the next setting; the locked knee also on the mesh that halves this "
-                                              "one, then back), keep the lowest objective and report the spread of "
-                                              "the measures over the starts (about three times the work).")
-    max_iterations: int | None = Field(None, ge=1, le=MAX_ITERATIONS, description=(
-        f"Stop each solve after this many IPOPT iterations (default 1,500, at most {MAX_ITERATIONS:,}). A knee setting stopped unconverged is "
-        "solved once more from the locked knee (or its next neighbour), and both starts are reported."))
+    settings: SettingsInput = Field(default_factory=SettingsInput, description=(
+        "How every prediction is solved: a preset ('preview', 'clinician', 'study') and any field changed from "
+        "it; omitted: the default mesh, whole cycle, tolerance 1e-4, one start."))
     thresholds: ThresholdsInput = Field(default_factory=ThresholdsInput,
                                         description="When to warn (not part of the solve).")
     observed: ObservedGait | None = Field(None, description=(
@@ -155,12 +174,24 @@ class SweepRequest(BaseModel):
     formulation: Formulation | None = Field(None, description=(
         "Cost terms and weights, cost mode and timing tolerance; omitted: the study's (integral cost, +-20 %)."))
 
-    @field_validator("symmetric")
+    @model_validator(mode="before")
     @classmethod
-    def _symmetric_needs_one_trajectory(cls, value: bool, info: ValidationInfo) -> bool:
+    def _settings_from_top_level(cls, data: Any) -> Any:
+        """Requests of API 0.1 (and jobs queued by it) gave the settings at the top level: move them in."""
+        if isinstance(data, dict) and any(k in data for k in LEGACY_SETTINGS):
+            if "settings" in data:
+                raise ValueError(f"give {', '.join(k for k in LEGACY_SETTINGS if k in data)} inside settings")
+            data = dict(data)
+            data["settings"] = {k: data.pop(k) for k in LEGACY_SETTINGS if k in data}
+        return data
+
+    @field_validator("settings")
+    @classmethod
+    def _symmetric_needs_one_trajectory(cls, value: SettingsInput, info: ValidationInfo) -> SettingsInput:
         grid = info.data.get("grid")
-        if value and grid is not None and grid.per_leg:
-            raise ValueError("a mirrored gait takes one knee trajectory for both legs; drop grid.left")
+        if value.symmetric and grid is not None and grid.per_leg:
+            raise ValueError("a mirrored gait (settings.symmetric) takes one knee trajectory for both legs; "
+                             "drop grid.left")
         return value
 
     @field_validator("pattern")
@@ -174,7 +205,7 @@ class SweepRequest(BaseModel):
     @property
     def total_predictions(self) -> int:
         """Locked-knee baseline plus one per setting, and with restarts their further starts (``planned_predictions``)."""
-        return planned_predictions(self.grid.size, self.restarts, self.mesh)
+        return planned_predictions(self.grid.size, self.settings.restarts, self.settings.mesh)
 
 
 class Progress(BaseModel):

@@ -166,12 +166,10 @@ class JobManager:
             current = None if event.kind == "finished" else event.label
             self.store.set_progress(job.id, self.owner, event.done, event.total, current)
 
-        result = sweep(request.subject, request.device, request.grid, pattern=request.pattern, mesh=request.mesh,
-                       progress=progress, runner=self._runner, store=self.results, thresholds=request.thresholds,
-                       should_stop=should_stop, abort_marker=marker, symmetric=request.symmetric,
-                       tolerance=request.tolerance, restarts=request.restarts,
-                       max_iterations=request.max_iterations, observed=request.observed,
-                       formulation=request.formulation,
+        result = sweep(request.subject, request.device, request.grid, pattern=request.pattern,
+                       settings=request.settings, progress=progress, runner=self._runner, store=self.results,
+                       thresholds=request.thresholds, should_stop=should_stop, abort_marker=marker,
+                       observed=request.observed, formulation=request.formulation,
                        hard_stop=self.settings.concurrent_jobs == 1 and not self.settings.dask_scheduler)
         if result.cancelled and self._stop.is_set() and not self.store.is_cancel_requested(job.id):
             self.store.release(job.id, self.owner)  # shutting down: resume later, from the cache

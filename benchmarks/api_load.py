@@ -30,7 +30,7 @@ from api.access import new_token, token_hash  # noqa: E402
 from api.testing import running_server  # noqa: E402
 
 BODY = {"subject": {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}, "grid": {"k_a": [20, 30, 40, 50]},
-        "mesh": "coarse"}
+        "settings": {"mesh": "coarse"}}
 MAX_SECONDS = 300.0
 
 

@@ -13,18 +13,15 @@ import argparse
 import json
 from pathlib import Path
 
-from kafo_tuner import KneeTrajectory, Prediction, Subject, check_prediction, predict
+from kafo_tuner import KneeTrajectory, Prediction, SolveSettings, Subject, check_prediction, predict
 from kafo_tuner.check import BETWEEN_NODE_LIMITS
-from kafo_tuner.solve import tolerance_options
 
 
 def _solve(mesh: str, knee, warm):
     """One prediction on a named mesh; ``converged`` is the clinician path's configuration."""
     subject = Subject(mass_kg=72.0, height_m=1.72, sex="male")
-    if mesh == "converged":
-        return predict(subject, knee=knee, warm_start=warm, mesh="dense_support_fine", symmetric=True,
-                       ipopt_options=tolerance_options(1e-8))
-    return predict(subject, knee=knee, warm_start=warm, mesh=mesh)
+    settings = SolveSettings(preset="clinician") if mesh == "converged" else SolveSettings(mesh=mesh)
+    return predict(subject, knee=knee, warm_start=warm, settings=settings)
 
 
 def _row(label: str, pred: Prediction) -> str:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import argparse
 
-from kafo_tuner import KneeTrajectory, Subject, predict
+from kafo_tuner import KneeTrajectory, SolveSettings, Subject, predict
 from kafo_tuner.results_store import cached_predict
 
 
@@ -51,10 +51,10 @@ def main() -> None:
     trapezoidal = args.collocation == "trapezoidal"
 
     def solve(knee, mesh, warm, name, cached):
-        if cached and trapezoidal:  # the results cache knows the default collocation only
-            return cached_predict(subject, knee=knee, mesh=mesh, warm_start=warm, progress=_progress(name))
-        return predict(subject, knee=knee, mesh=mesh, warm_start=warm, progress=_progress(name),
-                       collocation=args.collocation)
+        settings = SolveSettings(mesh=mesh, collocation=args.collocation)
+        if cached and trapezoidal:  # the other collocations are solved every run
+            return cached_predict(subject, knee=knee, settings=settings, warm_start=warm, progress=_progress(name))
+        return predict(subject, knee=knee, settings=settings, warm_start=warm, progress=_progress(name))
 
     print(f"collocation: {args.collocation}")
     locked_first = locked_fine = None

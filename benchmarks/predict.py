@@ -27,10 +27,10 @@ from typing import Iterator
 # MUMPS reports through Fortran unit 6; unbuffered, every line is in the capture file before it is read
 os.environ.setdefault("GFORTRAN_UNBUFFERED_PRECONNECTED", "y")
 
-from kafo_tuner import KneeTrajectory, Subject, predict
+from kafo_tuner import KneeTrajectory, SolveSettings, Subject, predict
 from kafo_tuner.formulation import Formulation
 from kafo_tuner.ocp import DEFAULT_COST, STUDY_COST
-from kafo_tuner.solve import tolerance_options
+from kafo_tuner.settings import DEFAULT_TOLERANCE
 
 
 @contextmanager
@@ -70,7 +70,7 @@ def ipopt_option(text: str) -> tuple[str, int | float | str]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--mesh", default="default")
-    ap.add_argument("--symmetric", action="store_true", help="solve half the cycle (predict(symmetric=True))")
+    ap.add_argument("--symmetric", action="store_true", help="solve half the cycle (SolveSettings(symmetric=True))")
     ap.add_argument("--tol", type=float, default=None, help="IPOPT tol and constr_viol_tol (default 1e-4)")
     ap.add_argument("--chain", action="store_true",
                     help="also k_a = 20 from the locked knee and k_a = 30 from k_a = 20 (a sweep's route)")
@@ -84,35 +84,38 @@ def main() -> None:
     args = ap.parse_args()
     form = Formulation(cost=dict(DEFAULT_COST if args.cost == "default" else STUDY_COST), cost_mode=args.cost_mode)
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
-    opts = {} if args.tol is None else tolerance_options(args.tol)
     counted = factorizations_counted if args.factorizations else nothing_counted
     counts: list[int] = []
-    opts.update(dict(args.ipopt))
+    opts = dict(args.ipopt)
     if args.factorizations:
         opts["ipopt.mumps_print_level"] = 2  # a report per MUMPS call; the solves' numbers are unchanged
-    opts = opts or None
+    try:  # --tol: optimality and constraint violation, acceptable levels ten times looser (SolveSettings.ipopt)
+        settings = SolveSettings(mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts,
+                                 tolerance=DEFAULT_TOLERANCE if args.tol is None else args.tol)
+    except ValueError as err:
+        ap.error(str(err))
     rows = []
     t0 = time.perf_counter()
     with counted(counts):
-        locked = predict(subject, mesh=args.mesh, symmetric=args.symmetric, ipopt_options=opts, formulation=form)
+        locked = predict(subject, settings=settings, formulation=form)
     rows.append(("locked knee", locked, time.perf_counter() - t0))
     t0 = time.perf_counter()
     with counted(counts):
-        flexed = predict(subject, knee=KneeTrajectory(k_a=30), mesh=args.mesh, warm_start=locked,
-                         symmetric=args.symmetric, ipopt_options=opts, formulation=form)
+        flexed = predict(subject, knee=KneeTrajectory(k_a=30), settings=settings, warm_start=locked,
+                         formulation=form)
     rows.append(("k_a = 30 deg (warm)", flexed, time.perf_counter() - t0))
     if args.chain:  # the sweep's route: each setting from the one before it
         previous = locked
         for k_a in (20, 30):
             t0 = time.perf_counter()
             with counted(counts):
-                previous = predict(subject, knee=KneeTrajectory(k_a=k_a), mesh=args.mesh, warm_start=previous,
-                                   symmetric=args.symmetric, ipopt_options=opts, formulation=form)
+                previous = predict(subject, knee=KneeTrajectory(k_a=k_a), settings=settings, warm_start=previous,
+                                   formulation=form)
             source = "locked" if k_a == 20 else "k_a 20"
             rows.append((f"k_a = {k_a} (from {source})", previous, time.perf_counter() - t0))
     print(f"mesh {args.mesh}: {locked.q.shape[0] - 1} intervals" + (", half of them solved (symmetric)"
                                                                     if args.symmetric else "")
-          + f", IPOPT tol {args.tol or 1e-4:g}, cost {args.cost} ({args.cost_mode})"
+          + f", IPOPT tol {settings.tolerance:g}, cost {args.cost} ({args.cost_mode})"
           + "".join(f", {name} {value}" for name, value in args.ipopt))
     print(f"{'case':<25}{'usable':>7}{'iter':>6}{'wall s':>9}{'solve s':>9}{'s/iter':>8}"
           + (f"{'factor.':>9}{'per it':>8}" if counts else "") + "  status")

@@ -29,16 +29,11 @@ from pathlib import Path
 
 from mesh_study import _change, _flat, _progress
 
-from kafo_tuner import KneeTrajectory, Subject, predict
+from kafo_tuner import KneeTrajectory, SolveSettings, Subject, predict
 from kafo_tuner.ocp import MESH_SIZES, add_study_mesh
-from kafo_tuner.solve import tolerance_options
 from kafo_tuner.prediction import Prediction
+from kafo_tuner.settings import DEFAULT_TOLERANCE
 from kafo_tuner.sweep import score_components
-
-
-def _options(tol: float | None) -> dict | None:
-    """IPOPT options for a tight solve (``solve.tolerance_options``: optimality and feasibility to ``tol``)."""
-    return None if tol is None else tolerance_options(tol)
 
 
 def _row(name: str, p: Prediction, wall_s: float) -> str:
@@ -98,12 +93,17 @@ def main() -> None:
         ap.error(f"--start is on mesh {start.mesh!r}, not {meshes[0]!r}")
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     knee = KneeTrajectory(k_a=args.ka) if args.ka else None
-    opts = _options(args.tol)
+    # every solve's settings but the mesh; --tol tightens optimality and feasibility (SolveSettings.ipopt)
+    try:
+        settings = SolveSettings(collocation=args.collocation, symmetric=args.symmetric,
+                                 tolerance=DEFAULT_TOLERANCE if args.tol is None else args.tol)
+    except ValueError as err:
+        ap.error(str(err))
 
     def solve(mesh: str, warm: Prediction | None, setting, name: str) -> Prediction:
         t0 = time.perf_counter()
-        p = predict(subject, knee=setting, mesh=mesh, warm_start=warm, progress=_progress(name),
-                    collocation=args.collocation, ipopt_options=opts, symmetric=args.symmetric)
+        p = predict(subject, knee=setting, settings=settings.but(mesh=mesh), warm_start=warm,
+                    progress=_progress(name))
         print(_row(name, p, time.perf_counter() - t0), flush=True)
         return p
 
@@ -120,7 +120,7 @@ def main() -> None:
 
     protocol = "k_a from each mesh's locked knee" if args.from_locked else "the solution refined"
     print(f"k_a = {args.ka:g} deg, collocation {args.collocation}, meshes {' -> '.join(meshes)}, "
-          f"tol {args.tol or 1e-4:g}, {protocol}" + (", symmetric" if args.symmetric else ""))
+          f"tol {settings.tolerance:g}, {protocol}" + (", symmetric" if args.symmetric else ""))
     locked_steps: list[tuple[str, Prediction]] = []
     if knee is None:
         steps = chain(None, start, "locked")

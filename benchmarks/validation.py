@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from kafo_tuner import Subject
+from kafo_tuner import SolveSettings, Subject
 from kafo_tuner.observed import STUDY_SCI_GAIT, ObservedGait
 from kafo_tuner.results_store import ResultStore
 from kafo_tuner.sweep import make_runner, sweep
@@ -86,6 +86,11 @@ def main(argv: list[str] | None = None) -> int:
         subject, observed = Subject(mass_kg=float(a.subject[0]), height_m=float(a.subject[1]), sex=a.subject[2]), None
     else:
         subject, observed = Subject(mass_kg=72.0, height_m=1.72, sex="male"), STUDY_SCI_GAIT
+    try:
+        settings = SolveSettings(mesh=a.mesh, symmetric=not a.no_symmetric, tolerance=a.tol,
+                                 restarts=not a.no_restarts)
+    except ValueError as err:
+        ap.error(str(err))
     cache = a.cache_dir or tempfile.mkdtemp(prefix="kafo-validation-")
     runner = make_runner(a.workers)
     t0 = time.perf_counter()
@@ -96,9 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
 
     try:
-        result = sweep(subject, grid={"k_a": a.ka}, mesh=a.mesh, symmetric=not a.no_symmetric, tolerance=a.tol,
-                       restarts=not a.no_restarts, runner=runner, store=ResultStore(Path(cache)), progress=progress,
-                       observed=observed)
+        result = sweep(subject, grid={"k_a": a.ka}, settings=settings, runner=runner, store=ResultStore(Path(cache)),
+                       progress=progress, observed=observed)
     finally:
         runner.close()
     wall = time.perf_counter() - t0

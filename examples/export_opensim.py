@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from kafo_tuner import Subject, build_model
+from kafo_tuner import SolveSettings, Subject, build_model
 from kafo_tuner.osim import write_osim
 from kafo_tuner.results_store import cached_predict
 
@@ -16,7 +16,7 @@ out = Path(sys.argv[1] if len(sys.argv) > 1 else "opensim_export")
 out.mkdir(parents=True, exist_ok=True)
 patient = Subject(mass_kg=72.0, height_m=1.72, sex="male")
 write_osim(build_model(patient), out / "model.osim")
-prediction = cached_predict(patient, mesh="coarse")
+prediction = cached_predict(patient, settings=SolveSettings(mesh="coarse"))
 prediction.write_mot(out / "model.mot")
 prediction.write_sto(out / "ground_reactions.sto")
 print("wrote", ", ".join(sorted(p.name for p in out.iterdir())))

@@ -6,7 +6,7 @@ Run: python examples/patients_own_walk.py [trial_ik.mot]   (about a minute on 2 
 
 import sys
 
-from kafo_tuner import ObservedGait, Subject, predict
+from kafo_tuner import ObservedGait, SolveSettings, Subject, predict
 
 if len(sys.argv) > 1:  # one recorded cycle, starting at left crutch off, coordinates named as in the .osim
     walk = ObservedGait.from_mot(sys.argv[1])
@@ -15,7 +15,8 @@ else:  # what a clinic measures; any subset will do
                         foot_clearance_m=(0.036, 0.015), source="clinic, 2026-12-21")
 print("observed:", walk.model_dump(exclude_none=True, exclude={"recording"}))
 
-prediction = predict(Subject(mass_kg=72.0, height_m=1.72, sex="male"), mesh="coarse", observed=walk)
+prediction = predict(Subject(mass_kg=72.0, height_m=1.72, sex="male"), settings=SolveSettings(mesh="coarse"),
+                     observed=walk)
 m = prediction.measures
 print(f"converged: {prediction.converged}; bounds deciding a measure: {prediction.bound_limited or 'none'}")
 if m is not None:

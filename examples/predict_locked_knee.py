@@ -3,10 +3,10 @@
 Run: python examples/predict_locked_knee.py   (about a minute on 2 cores)
 """
 
-from kafo_tuner import Subject, predict
+from kafo_tuner import SolveSettings, Subject, predict
 
 patient = Subject(mass_kg=72.0, height_m=1.72, sex="male")
-prediction = predict(patient, mesh="coarse")
+prediction = predict(patient, settings=SolveSettings(mesh="coarse"))
 
 print(f"converged: {prediction.converged} ({prediction.status}); passed the check: {prediction.usable}")
 if prediction.check.get("failed"):

@@ -23,7 +23,7 @@ def call(path: str, body: dict | None = None) -> dict:
 
 
 job = call("/v1/sweeps", {"subject": {"mass_kg": 72, "height_m": 1.72, "sex": "male"},
-                          "grid": {"k_a": [30]}, "mesh": "coarse"})
+                          "grid": {"k_a": [30]}, "settings": {"mesh": "coarse"}})
 print("submitted", job["id"])
 while (status := call(f"/v1/sweeps/{job['id']}"))["status"] in ("queued", "running"):
     p = status["progress"]

@@ -3,9 +3,10 @@
 Run: python examples/sweep_knee_flexion.py   (a few minutes on 2 cores; results are cached, a rerun is instant)
 """
 
-from kafo_tuner import Subject, sweep
+from kafo_tuner import SolveSettings, Subject, sweep
 
-result = sweep(Subject(mass_kg=72.0, height_m=1.72, sex="male"), grid={"k_a": [30, 40]}, mesh="coarse")
+result = sweep(Subject(mass_kg=72.0, height_m=1.72, sex="male"), grid={"k_a": [30, 40]},
+               settings=SolveSettings(mesh="coarse"))
 
 for s in [result.baseline, *result.settings]:
     if s.measures is None:

@@ -8,9 +8,10 @@ from .observed import ObservedGait
 from .predict import predict
 from .prediction import Prediction
 from .progress import StopSolve
+from .settings import PRESETS, SolveSettings
 from .subject import Device, Subject
 from .sweep import sweep
 
-__all__ = ["CrutchModel", "Device", "Formulation", "KneeTrajectory", "ObservedGait", "PerLegKnee", "Prediction", "StopSolve", "Subject", "build_model",
-           "check_prediction", "predict", "sweep"]
+__all__ = ["CrutchModel", "Device", "Formulation", "KneeTrajectory", "ObservedGait", "PerLegKnee", "PRESETS",
+           "Prediction", "SolveSettings", "StopSolve", "Subject", "build_model", "check_prediction", "predict", "sweep"]
 __version__ = "0.1.0"

@@ -29,20 +29,66 @@ def _add_subject_args(p: argparse.ArgumentParser) -> None:
     d.add_argument("--crutch-length", type=float, default=None, help="crutch handle-to-tip length, m")
 
 
-def _add_solution_args(p: argparse.ArgumentParser, each: str = "the ") -> None:
-    """--symmetric and --tol, the two ways a prediction can be solved more strictly (``each``: "the " or "of each ")."""
-    p.add_argument("--symmetric", action="store_true",
-                   help=f"solve half {each}cycle; the other half is its mirror image (left and right measures equal)")
-    p.add_argument("--tol", type=float, default=None, metavar="TOL",
-                   help="IPOPT tolerance (default 1e-4; the mesh study's 1e-8 with --mesh dense_support "
-                        "--symmetric; solved to 1e-4 first)")
+def add_settings_args(p: argparse.ArgumentParser, meshes: Sequence[str], sweep: bool = False) -> None:
+    """How to solve (``SolveSettings``): a --preset, and a flag per field that overrides it."""
+    from .settings import LINEAR_SOLVERS, PRESETS
+
+    g = p.add_argument_group("how to solve (a preset, and any field changed from it)")
+    g.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help="preview: coarse mesh, minutes (fails the between-node check); clinician: dense_support_fine, "
+                        "half cycle, tolerance 1e-8; study: the clinician's, from several starts")
+    g.add_argument("--mesh", choices=tuple(meshes), default=None,
+                   help="collocation mesh (default: default; coarse = quick preview; fine = every interval halved; "
+                        "dense_support = four times the intervals per multiple support; dense_support_fine = that "
+                        "halved, where halving again moved no measure by more than 1 %%)")
+    g.add_argument("--symmetric", action="store_const", const=True, default=None,
+                   help="solve half the cycle; the other half is its mirror image (left and right measures equal)")
+    g.add_argument("--tol", type=float, default=None, metavar="TOL",
+                   help="IPOPT tolerance (default 1e-4; tighter is reached via 1e-4)")
+    g.add_argument("--max-iter", type=int, default=None, metavar="N",
+                   help="stop each solve after N IPOPT iterations (default 1500)"
+                        + ("; a setting stopped unconverged is solved once more from the locked knee or its next "
+                           "neighbour" if sweep else ""))
+    g.add_argument("--derivatives", choices=("expanded", "compiled", "auto"), default=None,
+                   help="CasADi's derivatives (default), compiled node derivatives (needs gcc) or auto (by size)")
+    g.add_argument("--skip-unregularised", action="store_const", const=True, default=None,
+                   help="with compiled derivatives: IPOPT regularises the Hessian from the start")
+    g.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default=None,
+                   help="IPOPT's linear solver (default mumps; an HSL solver needs KAFO_HSLLIB)")
+    if sweep:
+        g.add_argument("--restarts", action="store_const", const=True, default=None,
+                       help="solve every prediction again from other starts, keep the lowest objective and report "
+                            "the spread of the measures over the starts (about 3x slower)")
+    else:
+        g.add_argument("--collocation", choices=("trapezoidal", "hermite_simpson", "constant_rates"), default=None,
+                       help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
+                            "constant_rates: jerk and torque rate held over each interval, after a trapezoidal stage)")
 
 
-def tolerance_from_args(args: argparse.Namespace) -> float | None:
-    """The --tol value, checked (ValueError: exit 2 before anything is written)."""
-    if args.tol is not None and not 0 < args.tol <= 1e-2:
-        raise ValueError(f"--tol {args.tol:g}: must be above 0 and at most 0.01")
-    return args.tol
+_SETTINGS_FLAGS = {"preset": "--preset", "mesh": "--mesh", "symmetric": "--symmetric", "tolerance": "--tol",
+                   "max_iterations": "--max-iter", "derivatives": "--derivatives",
+                   "skip_unregularised": "--skip-unregularised", "linear_solver": "--linear-solver",
+                   "restarts": "--restarts", "collocation": "--collocation"}
+
+
+def settings_from_args(args: argparse.Namespace):
+    """``SolveSettings`` from the flags given (ValueError naming the flag: exit 2 before anything is solved)."""
+    from .settings import SolveSettings
+    from .solve import linear_solver_options
+
+    given = {"preset": args.preset, "mesh": args.mesh, "symmetric": args.symmetric, "tolerance": args.tol,
+             "max_iterations": args.max_iter, "derivatives": args.derivatives,
+             "skip_unregularised": args.skip_unregularised, "linear_solver": args.linear_solver,
+             "restarts": getattr(args, "restarts", None), "collocation": getattr(args, "collocation", None)}
+    try:
+        settings = SolveSettings(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = str(first["loc"][0]) if first["loc"] else "preset"
+        raise ValueError(f"{_SETTINGS_FLAGS.get(field, field)} {first.get('input')!r}: "
+                         f"{first['msg'].removeprefix('Value error, ')}") from None
+    linear_solver_options(settings.linear_solver)  # an HSL solver without its library: ValueError now, not mid-solve
+    return settings
 
 
 def writable_dir(path: str | os.PathLike[str], flag: str, create: bool = True) -> Path:

@@ -5,12 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 from .cli_gait import add_gait_args, formulation_from_args, observed_from_args
-from .cli import (EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args,
-                  writable_dir)
-from .ocp import MESH_SIZES
+from .cli import EXIT_FAILED, _add_subject_args, add_settings_args, settings_from_args, subject_and_device, writable_dir
+from .mesh import MESH_SIZES
 from .prediction import Prediction
 
 
@@ -23,16 +21,7 @@ def register(sub) -> None:
     k.add_argument("--kw", type=float, default=None, help="peak width (default: device default)")
     k.add_argument("--tc", type=float, default=None, help="flexion-extension duration, s")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern name")
-    p.add_argument("--mesh", default="default",
-                   choices=tuple(MESH_SIZES),
-                   help="collocation mesh (fine halves every interval of default; for mesh studies: very_fine "
-                        "halves fine, dense_support has four times default's intervals per multiple support, "
-                        "dense_support_fine halves dense_support, dense_support_very_fine halves that)")
-    p.add_argument("--collocation", default="trapezoidal", choices=("trapezoidal", "hermite_simpson", "constant_rates"),
-                   help="collocation scheme (hermite_simpson: each interval's midpoint too, about 2x the time; "
-                        "constant_rates: jerk and torque rate held over each interval, contact at the midpoints, "
-                        "after a trapezoidal stage)")
-    _add_solution_args(p)
+    add_settings_args(p, MESH_SIZES)
     p.add_argument("--out", default="results", help="output directory")
     add_gait_args(p)
     p.set_defaults(func=cmd_predict)
@@ -54,14 +43,11 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from .patterns import load_pattern
     from .predict import predict
     from .report import write_report
-    from .solve import linear_solver_options, skip_unregularised, tolerance_options
 
     subject, device = subject_and_device(args)
     knee = knee_from_args(args)
     load_pattern(args.pattern)  # unknown pattern -> ValueError -> exit 2
-    linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library -> ValueError -> exit 2
-    skip_unregularised("compiled")  # a bad $KAFO_SKIP_UNREGULARISED -> ValueError -> exit 2
-    tol = tolerance_from_args(args)
+    settings = settings_from_args(args)  # bad settings or a missing HSL library -> ValueError -> exit 2
     observed, formulation = observed_from_args(args), formulation_from_args(args)
     out = writable_dir(args.out, "--out")
 
@@ -72,12 +58,9 @@ def cmd_predict(args: argparse.Namespace) -> int:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} on the {args.mesh} mesh "
-        f"({args.collocation}) ...")
-    pred = predict(subject, device, knee, pattern=args.pattern, mesh=args.mesh, progress=progress, log=log,
-                   collocation=args.collocation, symmetric=args.symmetric,
-                   ipopt_options=None if tol is None else tolerance_options(tol), observed=observed,
-                   formulation=formulation)
+    log(f"predicting {'locked knee' if knee is None else f'k_a={knee.k_a:g} deg'} ({settings.describe()}) ...")
+    pred = predict(subject, device, knee, pattern=args.pattern, settings=settings, progress=progress, log=log,
+                   observed=observed, formulation=formulation)
     stem = "locked" if knee is None else f"ka{knee.k_a:g}"
     pred.write_mot(out / f"{stem}_kinematics.mot")
     pred.write_sto(out / f"{stem}_ground_reactions.sto")

@@ -7,12 +7,10 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 from typing import TextIO
 
 from .cli_gait import add_gait_args, formulation_from_args, observed_from_args
-from .cli import (EXIT_FAILED, _add_solution_args, _add_subject_args, subject_and_device, tolerance_from_args,
-                  writable_dir)
+from .cli import EXIT_FAILED, _add_subject_args, add_settings_args, settings_from_args, subject_and_device, writable_dir
 from .sweep import MESHES, spread_text
 
 
@@ -37,19 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         left.add_argument(f"--left-{flag}", type=float, nargs="+", default=None, metavar=meta,
                           help=f"left knee's {text}")
     p.add_argument("--pattern", default="four_point_alternating", help="crutch pattern (default four_point_alternating)")
-    p.add_argument("--mesh", default="default", choices=MESHES,
-                   help="collocation mesh (coarse = quick preview; fine = every interval halved, several minutes a "
-                        "setting; dense_support = four times the intervals per multiple support, for --symmetric "
-                        "--tol 1e-8; dense_support_fine = that halved, where halving again moved no measure by "
-                        "more than 1 %%)")
-    _add_solution_args(p, each="of each ")
-    p.add_argument("--restarts", action="store_true",
-                   help="solve every prediction again from other starts (the locked knee, the next setting; the "
-                        "locked knee also on the mesh that halves --mesh and back) and keep the lowest objective; "
-                        "reports the spread of the measures over the starts (about 3x slower)")
-    p.add_argument("--max-iter", type=int, default=None, metavar="N",
-                   help="stop each solve after N IPOPT iterations (default 1500); a setting stopped unconverged "
-                        "is solved once more from the locked knee or its next neighbour")
+    add_settings_args(p, MESHES, sweep=True)
     p.add_argument("--out", required=True, help="output directory (created)")
     add_gait_args(p)
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1: this process)")
@@ -99,7 +85,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .model import build_model
     from .patterns import load_pattern
     from .results_store import ResultStore
-    from .solve import linear_solver_options, skip_unregularised
     from .sweep import SweepGrid, Thresholds, make_runner, require_valid, sweep, write_csv
 
     subject, device = subject_and_device(args)
@@ -110,17 +95,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         request["left"] = {k: v for k, v in left.items() if v is not None}
     grid = SweepGrid.model_validate(request)
     require_valid(grid)
-    if args.symmetric and grid.per_leg:
+    settings = settings_from_args(args)  # bad settings or a missing HSL library: exit 2 before any solve
+    if settings.symmetric and grid.per_leg:
         raise ValueError("--symmetric takes one knee trajectory for both legs: drop the --left-* options")
-    tolerance = tolerance_from_args(args)
     observed, formulation = observed_from_args(args), formulation_from_args(args)
     load_pattern(args.pattern)  # ValueError listing the known patterns
-    linear_solver_options()  # a bad $KAFO_LINEAR_SOLVER or missing HSL library: exit 2 before any solve
-    skip_unregularised("compiled")  # and a bad $KAFO_SKIP_UNREGULARISED
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
-    if args.max_iter is not None and args.max_iter < 1:
-        raise ValueError(f"--max-iter {args.max_iter}: must be at least 1")
     thresholds = Thresholds(clearance_min_m=args.min_clearance / 100.0)
     cache_dir = writable_dir(args.cache_dir, "--cache-dir") if args.cache_dir else None
     out = writable_dir(args.out, "--out")
@@ -128,16 +109,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         os.environ["KAFO_CACHE_DIR"] = str(cache_dir)  # references and workers too
     store = ResultStore()
     runner = make_runner(args.workers, args.scheduler)
-    print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, mesh {args.mesh}"
-          + (", symmetric" if args.symmetric else "") + (f", tol {tolerance:g}" if tolerance else "")
-          + (", best of several starts" if args.restarts else "") + ", "
+    print(f"kafo-tuner sweep: {grid.size} setting(s) + locked knee, {settings.describe()}, "
           + (f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)")
           + f"; cache {store.root}", file=sys.stderr)
     try:
-        result = sweep(subject, device, grid, pattern=args.pattern, mesh=args.mesh, progress=ProgressBar(),
-                       runner=runner, store=store, thresholds=thresholds, symmetric=args.symmetric,
-                       tolerance=tolerance, restarts=args.restarts, max_iterations=args.max_iter,
-                       observed=observed, formulation=formulation)
+        result = sweep(subject, device, grid, pattern=args.pattern, settings=settings, progress=ProgressBar(),
+                       runner=runner, store=store, thresholds=thresholds, observed=observed, formulation=formulation)
     finally:
         if hasattr(runner, "close"):
             runner.close()

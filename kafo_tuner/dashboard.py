@@ -3,6 +3,7 @@
 Summary figures take a ``SweepResult``; per-prediction figures take a ``Prediction`` (and the
 subject's model for the stick figure). ``figure_json`` turns any of them into the JSON that
 ``Plotly.newPlot`` takes; the web page and the CLI's ``dashboard.html`` both render that.
+Over 400 lines as one figure function per plot, each short; splitting them would only scatter the styling.
 """
 
 from __future__ import annotations

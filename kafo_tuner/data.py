@@ -1,5 +1,6 @@
-"""Where the project's files are: the data under ``models/`` (read here) and the cache of computed results,
-references and compiled derivatives (the two deployment paths, each read from the environment here only)."""
+"""Where the project's files are, and the deployment's environment, read here only: the data under ``models/``,
+the cache of computed results, references and compiled derivatives, the site's HSL library and the compiler
+flags for the compiled derivatives. How to solve is not here: it is ``settings.SolveSettings``."""
 
 from __future__ import annotations
 
@@ -22,6 +23,21 @@ def cache_root() -> Path:
     """Cache directory: ``$KAFO_CACHE_DIR``, else ``~/.cache/kafo-tuner``."""
     override = os.environ.get("KAFO_CACHE_DIR")
     return Path(override).expanduser() if override else Path.home() / ".cache" / "kafo-tuner"
+
+
+HSL_LIBRARY_ENV = "KAFO_HSLLIB"
+NODE_CFLAGS_ENV = "KAFO_NODE_CFLAGS"
+
+
+def hsl_library() -> str:
+    """The site's licensed HSL library for IPOPT's HSL solvers: ``$KAFO_HSLLIB``, else ``libhsl.so`` on the
+    loader's path."""
+    return os.environ.get(HSL_LIBRARY_ENV, "").strip() or "libhsl.so"
+
+
+def node_cflags() -> tuple[str, ...]:
+    """Compiler flags for the compiled node derivatives, ``$KAFO_NODE_CFLAGS`` split (empty: the default's)."""
+    return tuple(os.environ.get(NODE_CFLAGS_ENV, "").split())
 
 
 @lru_cache(maxsize=None)

@@ -32,12 +32,12 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .data import cache_root
+from .data import NODE_CFLAGS_ENV, cache_root, node_cflags
 from .ocp import CrutchOCP, NodeFunctions
 
 GENERATOR_VERSION = "1"  # bump when the generated functions change: the disk cache is keyed on it
 DEFAULT_FLAGS = ("-O1",)  # -O1: 3.5-11x the interpreter's speed; -O0 compiles 4x faster (benchmarks/node_derivatives.py)
-FLAGS_ENV = "KAFO_NODE_CFLAGS"
+FLAGS_ENV = NODE_CFLAGS_ENV
 
 
 def cache_dir() -> Path:
@@ -81,8 +81,8 @@ class NodeLibrary:
 
 
 def compile_flags() -> tuple[str, ...]:
-    """Compiler flags: ``$KAFO_NODE_CFLAGS`` (e.g. ``-O0``: compiles 4x faster, runs 2-5x slower), else -O1."""
-    return tuple(os.environ.get(FLAGS_ENV, "").split()) or DEFAULT_FLAGS
+    """Compiler flags: the deployment's (``data.node_cflags``; ``-O0`` compiles 4x faster, runs 2-5x slower), else -O1."""
+    return node_cflags() or DEFAULT_FLAGS
 
 
 def compiled_library(nodes: NodeFunctions, flags: tuple[str, ...] | None = None,

@@ -11,6 +11,9 @@ The knees are not free: in stance and after the knee cycle they are locked at 0,
 cycle they follow theta(t). Their q, qd, qdd are therefore known numbers at every node (the
 knee cycle segment has the fixed duration t_c), and only their torques are unknown.
 
+Over 400 lines because ``CrutchOCP``'s variables, constraints and cost terms share one layout (the packing of
+x and the row blocks of g) that the mirror, the refinement map and the check all read; the mesh is in mesh.py.
+
 A symmetric problem (``ProblemSpec.symmetric``) has the nodes of the first half cycle only: its last
 node is its first mirrored left to right (``mirror.py``) and half a stride on, and ``whole_cycle``
 rebuilds the second half as the first one's mirror image.

@@ -4,6 +4,8 @@ The file is written with :mod:`xml.etree.ElementTree`; this module never imports
 (OpenSim's Python package bundles its own libcasadi, which clashes with the ``casadi`` package
 in one process). ``tests/opensim_oracle.py`` loads the exported file in a separate process and
 the tests hold OpenSim's kinematics and inverse dynamics against the Pinocchio model.
+Over 400 lines because the writer follows OpenSim's schema element by element (bodies, joints, coordinates,
+contact geometry, actuators); each part is one short function.
 
 Mapping
 -------

@@ -10,13 +10,28 @@ point instead. The map follows how each multiplier scales with the interval leng
 - constraints posed at collocation points (dynamics, contact, swing height, slip, drift, widths)
   and the bounds of node variables weigh one point of an integral: halved, since there are twice
   as many points; a new node between two old ones takes their mean.
+
+The refinement policy lives here too: when a prediction counts as a refinement of a coarser one, how far its
+objective may rise before it is judged to have left that optimum, and the record of how the two compare.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .ocp import CrutchOCP, RowBlock
+from dataclasses import replace
+
+from .knee import KneeSetting, knee_setting_from_dict
+from .mesh import MESH_SIZES, build_mesh
+from .model import CrutchModel
+from .ocp import CrutchOCP, NodeFunctions, ProblemSpec, RowBlock
+from .prediction import Prediction
+from .settings import SolveSettings
+
+# A solve refined from a coarser mesh (same setting) whose objective ends this far above the coarser one has
+# left that optimum for a worse one. Measured (SCI subject, trapezoidal): where the refinement stayed, the
+# objective changed by at most 2 %; where it left (locked knee, fine -> very_fine), +67 %, clearance +68 %.
+OBJECTIVE_RISE_LIMIT = 0.10  # then solved once more with the coarser solution's multipliers (refine.py)
 
 
 def _check_halving(coarse: CrutchOCP, fine: CrutchOCP) -> None:
@@ -88,3 +103,48 @@ def halved_bound_multipliers(coarse: CrutchOCP, fine: CrutchOCP, lam_x: np.ndarr
     if out.shape != (fine.x.shape[0],):
         raise ValueError(f"bound multipliers: mapped {out.shape[0]} entries for {fine.x.shape[0]} variables")
     return out
+
+
+def _halved_multipliers(coarse: Prediction, model: CrutchModel, spec: ProblemSpec, pat, cycle_s: float,
+                        ocp: CrutchOCP, nodes: NodeFunctions) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The coarse solution's multipliers on this problem, when its mesh halves the coarse one (else None)."""
+    mult = coarse.extra.get("multipliers") or {}
+    if not mult or coarse.mesh not in MESH_SIZES:
+        return None, None
+    coarse_spec = replace(spec, mesh=build_mesh(pat, cycle_s, knee_setting_from_dict(coarse.knee), coarse.mesh))
+    coarse_ocp = CrutchOCP(model, coarse_spec, nodes)
+    lam_g, lam_x = np.asarray(mult["lam_g"], float), np.asarray(mult["lam_x"], float)
+    if lam_g.shape != (coarse_ocp.g.shape[0],) or lam_x.shape != (coarse_ocp.x.shape[0],):
+        return None, None
+    try:
+        return halved_constraint_multipliers(coarse_ocp, ocp, lam_g), halved_bound_multipliers(coarse_ocp, ocp, lam_x)
+    except ValueError:
+        return None, None
+
+
+def _is_refinement(warm_start: Prediction | None, knee: KneeSetting, settings: SolveSettings) -> bool:
+    """True when the start is a converged solution of this same problem on another mesh."""
+    if warm_start is None or warm_start.mesh == settings.mesh or not warm_start.converged:
+        return False
+    if bool(warm_start.extra.get("symmetric", False)) != settings.symmetric:
+        return False
+    same_knee = warm_start.knee == (None if knee is None else knee.model_dump())
+    return same_knee and warm_start.extra.get("collocation", "trapezoidal") == settings.collocation \
+        and warm_start.extra.get("objective") is not None
+
+
+def _objective_rise(coarser: Prediction, objective: float) -> float:
+    """Relative change of the objective from the coarser solution (each mesh scaled by its own reference)."""
+    base = float(coarser.extra["objective"])
+    return (objective - base) / abs(base) if base else 0.0
+
+
+def refinement_record(coarser: Prediction, first, retry, kept) -> dict:
+    """How a solve refined from a coarser mesh compares with it; ``left_coarser_optimum`` flags a worse optimum."""
+    rise = _objective_rise(coarser, kept.objective)
+    return {"from_mesh": coarser.mesh, "objective_from": float(coarser.extra["objective"]),
+            "objective": float(kept.objective), "objective_rise": rise,
+            "first_objective": float(first.objective), "retried": retry is not None,
+            "retry_objective": None if retry is None else float(retry.objective),
+            "retry_converged": None if retry is None else bool(retry.converged),
+            "left_coarser_optimum": bool(kept.converged and rise > OBJECTIVE_RISE_LIMIT)}

@@ -27,12 +27,13 @@ from typing import Any, Mapping
 from pydantic import BaseModel
 
 from .data import cache_root
+from .settings import SolveSettings
 
 KEY_SCHEMA = "kafo-prediction-key/1"
 _PACKAGE_DIR = Path(__file__).resolve().parent
 # Modules that shape only presentation or orchestration; editing them keeps stored results valid.
 _NOT_RESULT_DETERMINING = {"__init__.py", "sweep.py", "sweep_grid.py", "sweep_results.py", "runners.py", "restarts.py",
-                           "results_store.py", "dashboard.py", "cli.py"}
+                           "results_store.py", "dashboard.py", "cli.py", "judging.py", "sweep_table.py"}
 
 
 default_cache_dir = cache_root  # the results cache's root (data.py reads the environment)
@@ -73,42 +74,26 @@ def _plain(value: Any) -> Any:
     return value
 
 
-# solve.LINEAR_SOLVER_ENV, named here too: this module does not import the solver (or CasADi)
-LINEAR_SOLVER_ENV = "KAFO_LINEAR_SOLVER"
-
-
-def request_key(subject: Any, device: Any, knee: Any, pattern: str, mesh: str,
-                version: Mapping[str, str] | None = None, symmetric: bool = False,
-                tolerance: float | None = None, restarts: bool = False, start: str | None = None,
-                max_iterations: int | None = None, observed: Any = None, formulation: Any = None) -> str:
+def request_key(subject: Any, device: Any, knee: Any, pattern: str, settings: SolveSettings | None = None,
+                version: Mapping[str, str] | None = None, restarts: bool = False, start: str | None = None,
+                observed: Any = None, formulation: Any = None) -> str:
     """SHA-256 (hex) of everything that determines a prediction; ``knee=None`` is the locked knee.
 
-    ``symmetric`` enters the key only when set, so the keys of earlier (full-cycle) predictions stand; its
-    value names the formulation (the half cycle solved alone), so results of the earlier one (whole cycle
-    with mirrored boundary values, session 8) are not served for it. ``tolerance`` (IPOPT's) likewise enters
-    only when given, and ``restarts`` (the best of several starts, ``sweep``) only when set; ``start`` names
-    one restart's solve (the setting it started from); ``max_iterations`` (IPOPT's cap) only when given; IPOPT's
-    linear solver (``$KAFO_LINEAR_SOLVER``) only when it is not MUMPS."""
+    Of the ``settings``, the mesh and every field that differs from its default enter (``SolveSettings.key_fields``),
+    so a default-solved result keeps its key. ``restarts`` marks the best of several starts (``sweep``), ``start``
+    one restart's solve (the setting it started from)."""
     payload = {"schema": KEY_SCHEMA, "subject": _plain(subject), "device": _plain(device),
-               "knee": _plain(knee), "pattern": pattern, "mesh": mesh,
+               "knee": _plain(knee), "pattern": pattern,
                "version": dict(version if version is not None else engine_version())}
-    if symmetric:
-        payload["symmetric"] = "half_cycle"
-    if tolerance is not None:
-        payload["tolerance"] = float(tolerance)
+    payload.update((settings or SolveSettings()).key_fields())
     if restarts:
         payload["restarts"] = True
     if start is not None:
         payload["start"] = start
-    if max_iterations is not None:
-        payload["max_iterations"] = int(max_iterations)
     if observed is not None:  # the observed walk shapes the reference and centres the timing bounds
         payload["observed"] = _plain(observed)
     if formulation is not None:
         payload["formulation"] = _plain(formulation)
-    solver = os.environ.get(LINEAR_SOLVER_ENV, "").strip().lower()
-    if solver not in ("", "mumps"):  # another linear solver takes IPOPT along another path, to its own answer
-        payload["linear_solver"] = solver
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -169,21 +154,22 @@ class ResultStore:
         return path
 
 
-def cached_predict(subject: Any, device: Any = None, knee: Any = None, pattern: str = "four_point_alternating",
-                   mesh: str = "default", warm_start: Any = None, store: ResultStore | None = None,
+def cached_predict(subject: Any, device: Any = None, knee: Any = None, pattern: str = "four_point_alternating", *,
+                   settings: SolveSettings | None = None, warm_start: Any = None, store: ResultStore | None = None,
                    progress: Any = None) -> Any:
     """``predict`` through the store: read back if this request was solved before, else solve and keep it."""
     from . import predict  # type: ignore[attr-defined]
     from .subject import Device
 
     device = device if device is not None else Device()
+    settings = settings or SolveSettings()
     store = store or ResultStore()
-    key = request_key(subject, device, knee, pattern, mesh)
+    key = request_key(subject, device, knee, pattern, settings)
     found = store.load_prediction(key)
     if found is not None:
         return found
-    pred = predict(subject, device=device, knee=knee, pattern=pattern, warm_start=warm_start, mesh=mesh,
+    pred = predict(subject, device=device, knee=knee, pattern=pattern, settings=settings, warm_start=warm_start,
                    progress=progress)
     store.put(key, pred.to_dict(), {"subject": _plain(subject), "device": _plain(device), "knee": _plain(knee),
-                                    "pattern": pattern, "mesh": mesh})
+                                    "pattern": pattern, "settings": settings.model_dump(mode="json")})
     return pred

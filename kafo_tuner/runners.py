@@ -14,7 +14,7 @@ from .formulation import Formulation
 from .knee import knee_setting_from_dict
 from .observed import ObservedGait
 from .progress import StopSolve
-from .solve import tolerance_options
+from .settings import SolveSettings
 from .subject import Device, Subject
 
 class _Aborted(StopSolve):
@@ -49,15 +49,11 @@ def solve_request(payload: Mapping[str, Any],
         device = Device.model_validate(payload["device"])
         knee = knee_setting_from_dict(payload.get("knee"))
         warm = Prediction.from_dict(payload["warm_start"]) if payload.get("warm_start") else None
-        tol, cap = payload.get("tolerance"), payload.get("max_iterations")
-        options = ({} if tol is None else tolerance_options(float(tol))) | \
-            ({} if cap is None else {"ipopt.max_iter": int(cap)})
+        settings = SolveSettings.model_validate(payload.get("settings") or {})
         observed = ObservedGait.model_validate(payload["observed"]) if payload.get("observed") else None
         form = Formulation.model_validate(payload["formulation"]) if payload.get("formulation") else None
-        pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], warm_start=warm,
-                       mesh=payload["mesh"], progress=progress, symmetric=bool(payload.get("symmetric", False)),
-                       ipopt_options=options or None, via_mesh=payload.get("via_mesh"), observed=observed,
-                       formulation=form)
+        pred = predict(subject, device=device, knee=knee, pattern=payload["pattern"], settings=settings,
+                       warm_start=warm, progress=progress, observed=observed, formulation=form)
         return {"prediction": pred.to_dict(), "wall_s": time.perf_counter() - started, "worker": _worker_name()}
     except Exception as exc:  # reported per setting, the sweep goes on
         if isinstance(exc, _Aborted) or (marker and os.path.exists(marker)):

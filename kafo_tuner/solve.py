@@ -14,25 +14,25 @@ import numpy as np
 
 from .derivatives import assembled_derivatives, compiled_library
 from .ocp import CrutchOCP
+from .data import HSL_LIBRARY_ENV, hsl_library
 from .progress import ProgressFn, StopSolve
+from .settings import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, LINEAR_SOLVERS, SolveSettings
 
 IPOPT_DEFAULTS = {
     "ipopt.linear_solver": "mumps",
     "ipopt.mumps_pivot_order": 5,          # METIS: ~3.5x faster factorisation here (DESIGN.md section 8)
     "ipopt.mumps_mem_percent": 2000,
-    "ipopt.tol": 1e-4,
-    "ipopt.constr_viol_tol": 1e-4,
+    "ipopt.tol": DEFAULT_TOLERANCE,
+    "ipopt.constr_viol_tol": DEFAULT_TOLERANCE,
     "ipopt.acceptable_tol": 1e-3,
     "ipopt.acceptable_constr_viol_tol": 1e-3,
     "ipopt.acceptable_iter": 10,
-    "ipopt.max_iter": 1500,
+    "ipopt.max_iter": DEFAULT_MAX_ITERATIONS,
     "ipopt.nlp_scaling_method": "gradient-based",
     "ipopt.mu_strategy": "adaptive",
     "ipopt.print_level": 0,
     "print_time": False,
 }
-
-DEFAULT_TOLERANCE = IPOPT_DEFAULTS["ipopt.tol"]
 
 
 def tolerance_options(tol: float) -> dict:
@@ -145,61 +145,53 @@ def single_threaded_blas() -> bool:
     return True
 
 
-LINEAR_SOLVER_ENV = "KAFO_LINEAR_SOLVER"
-HSL_LIBRARY_ENV = "KAFO_HSLLIB"
-# IPOPT's linear solvers in CasADi's wheel: MUMPS and SPRAL are built in (SPRAL without OpenMP: the dense_support
-# locked knee's first 40 iterations, the same path, took 102 s against MUMPS' 8.4 s here); the HSL solvers are loaded at run time
-# from a library the site holds a licence for (libhsl.so of coin-hsl), which IPOPT looks for as ``hsllib``.
-LINEAR_SOLVERS = ("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97")
+# IPOPT's linear solvers in CasADi's wheel (settings.LINEAR_SOLVERS): MUMPS and SPRAL are built in (SPRAL without
+# OpenMP: the dense_support locked knee's first 40 iterations, the same path, took 102 s against MUMPS' 8.4 s here);
+# the HSL solvers are loaded at run time from a library the site holds a licence for (libhsl.so of coin-hsl), which
+# IPOPT looks for as ``hsllib``.
 HSL_SOLVERS = frozenset({"ma27", "ma57", "ma77", "ma86", "ma97"})
 
 
-def linear_solver_options() -> dict:
-    """IPOPT options for the linear solver ``$KAFO_LINEAR_SOLVER`` names (unset: MUMPS, no options added).
+def linear_solver_options(name: str = "mumps") -> dict:
+    """IPOPT options for the linear solver ``name`` (MUMPS: none added).
 
-    An HSL solver needs its library: ``$KAFO_HSLLIB`` (a path, default ``libhsl.so`` on the loader's path) is
-    loaded here first, so a missing or unloadable library is a clear ValueError before any solve, not an IPOPT
-    failure in the middle of one."""
-    name = os.environ.get(LINEAR_SOLVER_ENV, "").strip().lower() or "mumps"
+    An HSL solver needs the site's library (``data.hsl_library``), loaded here first, so a missing or unloadable
+    library is a clear ValueError before any solve, not an IPOPT failure in the middle of one."""
+    name = name.strip().lower()
     if name not in LINEAR_SOLVERS:
-        raise ValueError(f"{LINEAR_SOLVER_ENV}={name!r}: choose one of {', '.join(LINEAR_SOLVERS)}")
+        raise ValueError(f"linear solver {name!r}: choose one of {', '.join(LINEAR_SOLVERS)}")
     if name == "mumps":
         return {}
     opts: dict = {"ipopt.linear_solver": name}
     if name in HSL_SOLVERS:
-        lib = os.environ.get(HSL_LIBRARY_ENV, "").strip() or "libhsl.so"
+        lib = hsl_library()
         try:
             ctypes.CDLL(lib)
         except OSError as err:
-            raise ValueError(f"{LINEAR_SOLVER_ENV}={name} needs the HSL library, which could not be loaded from "
+            raise ValueError(f"linear solver {name} needs the HSL library, which could not be loaded from "
                              f"{lib!r} ({err}); set {HSL_LIBRARY_ENV} to the path of your licensed libhsl.so, "
-                             f"or unset {LINEAR_SOLVER_ENV} for MUMPS") from None
+                             f"or choose mumps") from None
         opts["ipopt.hsllib"] = lib
     return opts
 
 
-DERIVATIVES_ENV = "KAFO_DERIVATIVES"
-DERIVATIVE_MODES = ("auto", "compiled", "expanded")
 # "auto" compiles the node derivatives from this many collocation points on (dense_support_fine, half cycle: 72).
 # There the gradient, Jacobian and Hessian take 0.07 s per iteration against 0.18 s, and the solver builds in 3 s
 # instead of 50 s, once the model's library is compiled (94 s at -O1, then cached on disk; benchmarks/derivatives.py).
+# The default (SolveSettings.derivatives) stays CasADi's own: the derivatives agree to round-off, but that changes
+# IPOPT's path, and on the converged mesh's sweep the compiled path left k_a = 40 deg unconverged after 1,500
+# iterations where CasADi's converged in 83 (docs/performance.md). The staged routes were tuned on CasADi's paths.
 COMPILED_MIN_POINTS = 64
-# The default stays CasADi's own: the derivatives agree to round-off, but that changes IPOPT's path, and on the
-# converged mesh's sweep the compiled path left k_a = 40 deg unconverged after 1,500 iterations where CasADi's
-# converged in 83 (docs/performance.md). The staged routes were tuned on CasADi's paths.
-DEFAULT_DERIVATIVES = "expanded"
 
 
-def derivative_mode(ocp: CrutchOCP) -> str:
-    """``"compiled"`` or ``"expanded"`` for this problem: ``$KAFO_DERIVATIVES`` if set (``auto``: by its size),
-    else ``DEFAULT_DERIVATIVES``."""
-    mode = os.environ.get(DERIVATIVES_ENV, "").strip().lower() or DEFAULT_DERIVATIVES
-    if mode not in DERIVATIVE_MODES:
-        raise ValueError(f"{DERIVATIVES_ENV}={mode!r}: choose one of {', '.join(DERIVATIVE_MODES)}")
-    if mode == "auto":
+def derivative_mode(ocp: CrutchOCP, requested: str = "expanded") -> str:
+    """``"compiled"`` or ``"expanded"`` for this problem (``requested`` ``"auto"``: by its size)."""
+    if requested not in ("auto", "compiled", "expanded"):
+        raise ValueError(f"derivatives {requested!r}: choose auto, compiled or expanded")
+    if requested == "auto":
         points = sum(outs[0].shape[1] for _, outs in ocp.node_calls)
-        mode = "compiled" if points >= COMPILED_MIN_POINTS else "expanded"
-    return mode
+        return "compiled" if points >= COMPILED_MIN_POINTS else "expanded"
+    return requested
 
 
 # IPOPT factorises every new KKT matrix unregularised first and regularises the Hessian only when that matrix
@@ -210,19 +202,6 @@ def derivative_mode(ocp: CrutchOCP) -> str:
 # per iteration, the locked knee in 437 iterations and 166 s instead of 509 and 215 s, to a neighbouring optimum
 # (objective +0.4 %, clearance +0.1 %); k_a = 20 and 30 deg then at the same optima as without. On 10/8 it cost
 # iterations (cold start 598 instead of 209), so it goes only where the compiled derivatives do.
-SKIP_UNREGULARISED_ENV = "KAFO_SKIP_UNREGULARISED"
-_YES, _NO = ("1", "yes", "on", "true"), ("", "0", "no", "off", "false")
-
-
-def skip_unregularised(mode: str) -> bool:
-    """Whether a solve with derivatives ``mode`` gets the free variable: ``$KAFO_SKIP_UNREGULARISED`` on and
-    compiled derivatives."""
-    value = os.environ.get(SKIP_UNREGULARISED_ENV, "").strip().lower()
-    if value not in _YES + _NO:
-        raise ValueError(f"{SKIP_UNREGULARISED_ENV}={value!r}: choose 1 (on, with compiled derivatives) or 0 (off)")
-    return value in _YES and mode == "compiled"
-
-
 def widened_derivatives(derivatives: dict[str, ca.Function], nx: int) -> dict[str, ca.Function]:
     """IPOPT's ``grad_f``, ``jac_g`` and ``hess_lag`` for x with one more variable at its end that enters nothing."""
     xa = ca.MX.sym("x", nx + 1)
@@ -258,21 +237,21 @@ _MAX_CACHED = 8
 _DERIVATIVE_FUNCTIONS = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f": "nlp_grad_f"}
 
 
-def _solver(ocp: CrutchOCP, opts: dict,
+def _solver(ocp: CrutchOCP, opts: dict, settings: SolveSettings,
             log: Callable[[str], None] = lambda s: None) -> tuple[ca.Function, "_IterationReporter", bool]:
     """IPOPT solver for this problem structure and these options, built once per process; True when its x has
-    the free variable at its end (``skip_unregularised``).
+    the free variable at its end (``settings.skip_unregularised``, with compiled derivatives).
 
     Knee settings, bounds, tracking targets and cost weights are parameters or bounds, so every
     prediction on the same model, mesh and cost terms reuses the same solver. Generating the exact
     Hessian, constraint Jacobian and gradient is most of the build (default mesh: ~30 s), so a second
     solver of the same structure (other IPOPT options, e.g. a warm start) reuses the first one's
-    derivative functions and builds in about a second. With ``KAFO_DERIVATIVES`` set to compiled (or
-    auto, on large problems) they are compiled node derivatives instead (``derivative_mode``, derivatives.py). Its iteration reporter forwards to whichever
+    derivative functions and builds in about a second. With ``settings.derivatives`` compiled (or auto, on large
+    problems) they are compiled node derivatives instead (``derivative_mode``, derivatives.py). Its iteration reporter forwards to whichever
     progress function the current solve was given.
     """
-    mode = derivative_mode(ocp)
-    free = skip_unregularised(mode)
+    mode = derivative_mode(ocp, settings.derivatives)
+    free = settings.skip_unregularised and mode == "compiled"
     structure = ocp.structure_key() + mode
     key = structure + repr(sorted((k, repr(v)) for k, v in opts.items())) + ("+free" if free else "")
     if not _SOLVERS:
@@ -300,26 +279,28 @@ def _solver(ocp: CrutchOCP, opts: dict,
     return _SOLVERS[key]
 
 
-def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, progress: ProgressFn | None = None,
-              options: dict | None = None, lam_g0: np.ndarray | None = None,
+def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, settings: SolveSettings | None = None,
+              progress: ProgressFn | None = None, options: dict | None = None, lam_g0: np.ndarray | None = None,
               lam_x0: np.ndarray | None = None, log: Callable[[str], None] = lambda s: None) -> SolveOutcome:
-    """Solve with IPOPT (exact Hessian, MUMPS with METIS ordering unless ``$KAFO_LINEAR_SOLVER`` says otherwise);
-    never raises on non-convergence.
+    """Solve with IPOPT as ``settings`` say (default: exact Hessian, MUMPS with METIS ordering, tolerance 1e-4);
+    never raises on non-convergence. ``options``: IPOPT options of this stage only (``predict``'s starts).
 
     The only exceptions are ``StopSolve`` raised by ``progress`` (IPOPT stops at that iteration and
-    the exception propagates) and a ValueError for a bad ``$KAFO_LINEAR_SOLVER`` (``linear_solver_options``).
+    the exception propagates) and a ValueError for an HSL solver without its library (``linear_solver_options``).
 
     Given the multipliers of a neighbouring solution (``lam_g0``, ``lam_x0``), IPOPT starts from
     them with a small barrier parameter (``WARM_START_OPTIONS``) instead of re-centring.
     """
+    settings = settings or SolveSettings()
     opts = dict(IPOPT_DEFAULTS)
-    opts.update(linear_solver_options())
+    opts.update(linear_solver_options(settings.linear_solver))
+    opts.update(settings.ipopt())
     warm = lam_g0 is not None and lam_x0 is not None
     if warm:
         opts.update(WARM_START_OPTIONS)
     opts.update(options or {})
     opts["expand"] = True
-    solver, reporter, free = _solver(ocp, opts, log)
+    solver, reporter, free = _solver(ocp, opts, settings, log)
     reporter.start(progress)
     t0 = time.perf_counter()
     args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)

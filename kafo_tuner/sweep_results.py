@@ -9,6 +9,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 
 from .measures import ClinicalMeasures
+from .settings import SolveSettings
 from .subject import Device, Subject
 from .sweep_grid import Thresholds
 
@@ -113,6 +114,7 @@ class SweepResult(BaseModel):
     cancelled: bool = False
     symmetric: bool = False  # every prediction solved over half the cycle, the other half its mirror image
     tolerance: float | None = None  # IPOPT's tolerance when not the library's (1e-4)
+    solve_settings: SolveSettings = Field(default_factory=SolveSettings)  # how every prediction was solved
 
     def find(self, label: str | int) -> SettingResult:
         """The baseline ('locked'/'baseline') or a setting by grid index (int or digit string)."""

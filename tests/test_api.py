@@ -19,7 +19,7 @@ from fastapi.testclient import TestClient
 from api.app import create_app
 from api.config import Settings
 from api.testing import prepare_cache, start_server
-from kafo_tuner import Device, KneeTrajectory, Subject
+from kafo_tuner import PRESETS, Device, KneeTrajectory, SolveSettings, Subject
 from kafo_tuner.results_store import ResultStore, engine_version, request_key
 from kafo_tuner.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES
 
@@ -32,7 +32,7 @@ except ImportError:  # pragma: no cover
 needs_engine = pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
 
 SCI = {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}
-SMALL = {"subject": SCI, "grid": {"k_a": [30]}, "mesh": "coarse"}
+SMALL = {"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "coarse"}}
 SOLVE_TIMEOUT_S = 1500.0  # the first prediction of a subject may have to make its reference cycle
 
 pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (tests/conftest.py)
@@ -88,14 +88,30 @@ BAD = [
     ({"subject": SCI, "grid": {"k_a": list(range(0, 70, 10)), "t_c": [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]}},
      ["grid"], f"at most {MAX_SETTINGS}"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "pattern": "moonwalk"}, ["pattern"], "unknown crutch pattern"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "ultra"}, ["mesh"], "'dense_support' or 'dense_support_fine'"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "tolerance": 0}, ["tolerance"], "greater than 0"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "tolerance": 0.5}, ["tolerance"], "less than or equal to 0.01"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "restarts": "twice"}, ["restarts"], "valid boolean"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "max_iterations": 0}, ["max_iterations"], "greater than or equal to 1"),
-    ({"subject": SCI, "grid": {"k_a": [30]}, "max_iterations": 2.5}, ["max_iterations"], "valid integer"),
-    ({"subject": SCI, "grid": {"k_a": [30], "left": {"k_a": [20]}}, "symmetric": True}, ["symmetric"],
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "ultra"}}, ["settings", "mesh"],
+     "'dense_support' or 'dense_support_fine'"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "dense_support_very_fine"}}, ["settings", "mesh"],
+     "'dense_support' or 'dense_support_fine'"),  # the library's 40/32: an hour a setting, not offered
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"tolerance": 0}}, ["settings", "tolerance"], "greater than 0"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"tolerance": 0.5}}, ["settings", "tolerance"],
+     "less than or equal to 0.01"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"restarts": "twice"}}, ["settings", "restarts"],
+     "valid boolean"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"max_iterations": 0}}, ["settings", "max_iterations"],
+     "greater than or equal to 1"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"max_iterations": 2.5}}, ["settings", "max_iterations"],
+     "valid integer"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"preset": "fastest"}}, ["settings", "preset"],
+     "'preview', 'clinician' or 'study'"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"ipopt_options": {"ipopt.output_file": "/tmp/x"}}},
+     ["settings", "ipopt_options"], "not offered by the API"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"linear_solver": "ma57"}}, ["settings", "linear_solver"],
+     "needs the HSL library"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"collocation": "hermite_simpson"}},
+     ["settings", "collocation"], "'trapezoidal'"),
+    ({"subject": SCI, "grid": {"k_a": [30], "left": {"k_a": [20]}}, "settings": {"symmetric": True}}, ["settings"],
      "one knee trajectory for both legs"),
+    ({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "coarse", "settings": {}}, [], "inside settings"),
     ({"grid": {"k_a": [30]}}, ["subject"], "Field required"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "colour": "red"}, ["colour"], "Extra inputs"),
 ]
@@ -108,6 +124,17 @@ def test_bad_input_is_422_naming_field_and_rule(api_only, body, loc, words):
         assert r.status_code == 422, r.text
         errors = r.json()["detail"]
         assert any(e["loc"][1:] == loc and words in e["msg"] for e in errors), errors
+
+
+def test_a_request_of_api_0_1_is_read_with_its_settings_moved_in():
+    """Jobs queued before the settings object gave mesh, tolerance, ... at the top level; the worker re-reads them."""
+    from api.schemas import SweepRequest
+
+    old = SweepRequest.model_validate({"subject": SCI, "grid": {"k_a": [30]}, "mesh": "dense_support",
+                                       "symmetric": True, "tolerance": 1e-8, "restarts": True})
+    new = SweepRequest.model_validate({"subject": SCI, "grid": {"k_a": [30]}, "settings": {
+        "mesh": "dense_support", "symmetric": True, "tolerance": 1e-8, "restarts": True}})
+    assert old.settings == new.settings and old.total_predictions == new.total_predictions
 
 
 def test_malformed_json_is_422(api_only):
@@ -127,7 +154,7 @@ def test_unknown_job_is_404(api_only):
 def test_a_restart_sweep_is_counted_with_its_further_starts_from_submission(api_only):
     """Baseline and 2 settings; restarts: the locked knee from a setting and via dense_support_fine, each setting
     once more (the first from its neighbour, the second from the locked knee): 3 + 2 + 2."""
-    body = {"subject": SCI, "grid": {"k_a": [20, 30]}, "mesh": "dense_support", "restarts": True}
+    body = {"subject": SCI, "grid": {"k_a": [20, 30]}, "settings": {"mesh": "dense_support", "restarts": True}}
     created = api_only.post("/v1/sweeps", json=body).json()
     assert created["progress"]["total"] == 7
     api_only.post(f"{created['url']}/cancel")
@@ -180,7 +207,9 @@ def test_health_and_openapi(api_only):
     schemas = spec["components"]["schemas"]
     assert schemas["SweepRequest"]["examples"] and schemas["Subject"]["examples"]
     assert "pattern" in schemas["SweepRequest"]["properties"]
-    assert schemas["SweepRequest"]["properties"]["mesh"]["enum"] == list(MESHES) == h["meshes"]  # one list everywhere
+    how = schemas["SettingsInput"]["properties"]
+    assert how["mesh"]["enum"] == list(MESHES) == h["meshes"]  # one list everywhere
+    assert how["preset"]["anyOf"][0]["enum"] == list(PRESETS) and "ipopt_options" not in how  # no raw options
     assert api_only.get("/").status_code == 200 and api_only.get("/static/plotly.min.js").status_code == 200
     assert h["auth"] == "open" and api_only.get("/favicon.ico").status_code == 200
     docs = api_only.get("/docs").text  # Swagger UI from the installed package, not a CDN
@@ -198,8 +227,8 @@ def _engine_now() -> dict[str, str]:
 
 def _keys(version: dict[str, str] | None = None) -> tuple[str, str]:
     s, d = Subject(**SCI), Device()
-    return (request_key(s, d, None, DEFAULT_PATTERN, "coarse", version),
-            request_key(s, d, KneeTrajectory(k_a=30), DEFAULT_PATTERN, "coarse", version))
+    return (request_key(s, d, None, DEFAULT_PATTERN, SolveSettings(mesh="coarse"), version),
+            request_key(s, d, KneeTrajectory(k_a=30), DEFAULT_PATTERN, SolveSettings(mesh="coarse"), version))
 
 
 def _skip_if_engine_changed(version: dict[str, str], when: str) -> None:

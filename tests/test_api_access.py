@@ -22,12 +22,12 @@ from api.app import create_app
 from api.config import Settings
 from api.jobs import JobStore
 from api.testing import free_port, running_server
-from kafo_tuner import Device, Subject
+from kafo_tuner import Device, SolveSettings, Subject
 from kafo_tuner.results_store import ResultStore
 from kafo_tuner.sweep import SweepGrid, sweep
 
 SCI = {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}
-BODY = {"subject": SCI, "grid": {"k_a": [30]}, "mesh": "coarse"}
+BODY = {"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "coarse"}}
 ALICE, BOB = "alice-token-0123456789", "bob-token-0123456789ab"
 A, B = {"Authorization": f"Bearer {ALICE}"}, {"Authorization": f"Bearer {BOB}"}
 
@@ -139,9 +139,10 @@ def test_queued_jobs_per_client_are_capped_with_retry_after(client):
 
 
 def test_max_iterations_is_capped(client):
-    r = client.post("/v1/sweeps/validate", json={**BODY, "max_iterations": 100000}, headers=A)
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "max_iterations"]
-    assert client.post("/v1/sweeps/validate", json={**BODY, "max_iterations": 5000}, headers=A).status_code == 200
+    r = client.post("/v1/sweeps/validate", json={**BODY, "settings": {"max_iterations": 100000}}, headers=A)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "settings", "max_iterations"]
+    assert client.post("/v1/sweeps/validate", json={**BODY, "settings": {"max_iterations": 5000}},
+                       headers=A).status_code == 200
 
 
 def test_a_10_mb_body_gets_413_with_a_short_answer(client):
@@ -187,8 +188,9 @@ def test_non_finite_numbers_are_422_naming_the_field(client, token, loc):
                                         ({"thresholds": {"clearance_min_m": False}},
                                          ["body", "thresholds", "clearance_min_m"]),
                                         ({"grid": {"k_a": [True]}}, ["body", "grid", "k_a", 0]),
-                                        ({"symmetric": 1}, ["body", "symmetric"]),
-                                        ({"max_iterations": 100.0}, ["body", "max_iterations"])])
+                                        ({"settings": {"symmetric": 1}}, ["body", "settings", "symmetric"]),
+                                        ({"settings": {"max_iterations": 100.0}},
+                                         ["body", "settings", "max_iterations"])])
 def test_numbers_and_booleans_are_strict(client, patch, loc):
     r = client.post("/v1/sweeps/validate", json={**BODY, **patch}, headers=A)
     assert r.status_code == 422 and any(e["loc"] == loc for e in r.json()["detail"]), r.text
@@ -220,7 +222,7 @@ def test_every_returned_status_is_documented(client):
 
 def _cancelled_result(cache: Path) -> dict:
     """A real sweep result of a sweep stopped before anything was solved (no solve)."""
-    r = sweep(Subject(**SCI), Device(), SweepGrid(k_a=[30]), mesh="coarse", store=ResultStore(cache),
+    r = sweep(Subject(**SCI), Device(), SweepGrid(k_a=[30]), settings=SolveSettings(mesh="coarse"), store=ResultStore(cache),
               should_stop=lambda: True)
     return r.model_dump(mode="json")
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from corruptions import between_node_jolt, copy_of, dropped_contact, perturbed_q, shifted_knee
-from kafo_tuner import KneeTrajectory, check_prediction, contact
+from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction, contact
 from kafo_tuner.check import BETWEEN_NODE_LIMITS, CHECK_LIMITS, check_trajectory, midpoints
 from kafo_tuner.ocp import N_GRF, hermite_midpoints
 from kafo_tuner.patterns import CONTACTS
@@ -25,12 +25,12 @@ NODE_CHECKS = tuple(CHECK_LIMITS)
 
 @pytest.fixture(scope="module")
 def locked(sci_subject, kafo_cache):
-    return cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))
+    return cached_predict(sci_subject, settings=SolveSettings(mesh="coarse"), store=ResultStore(kafo_cache))
 
 
 @pytest.fixture(scope="module")
 def flexed(sci_subject, locked, kafo_cache):
-    return cached_predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh="coarse", warm_start=locked,
+    return cached_predict(sci_subject, knee=KneeTrajectory(k_a=30), settings=SolveSettings(mesh="coarse"), warm_start=locked,
                           store=ResultStore(kafo_cache))
 
 

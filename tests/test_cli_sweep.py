@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from kafo_tuner.cli import main
+from kafo_tuner.cli import build_parser, main
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -35,8 +35,8 @@ pytestmark = pytest.mark.usefixtures("kafo_cache")  # shared results cache (test
     ([*SUBJECT, "--ka", "30", "--pattern", "hop"], "unknown crutch pattern 'hop'"),
     ([*SUBJECT, "--ka", "30", "--workers", "0"], "--workers 0"),
     ([*SUBJECT, "--ka", "30", "--left-ka", "20", "--symmetric"], "one knee trajectory for both legs"),
-    ([*SUBJECT, "--ka", "30", "--tol", "0"], "--tol 0: must be above 0"),
-    ([*SUBJECT, "--ka", "30", "--max-iter", "0"], "--max-iter 0: must be at least 1"),
+    ([*SUBJECT, "--ka", "30", "--tol", "0"], "--tol 0.0: Input should be greater than 0"),
+    ([*SUBJECT, "--ka", "30", "--max-iter", "0"], "--max-iter 0: Input should be greater than or equal to 1"),
     ([*SUBJECT, "--ka", *[str(v) for v in range(7)], "--tc", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"],
      "at most 48"),
 ])
@@ -50,17 +50,16 @@ def test_bad_input_exits_2_with_a_message(tmp_path, capsys, args, words):
 def test_predict_refuses_a_tolerance_before_solving(tmp_path, capsys):
     rc = main(["predict", *SUBJECT, "--tol", "0.5", "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
-    assert rc == 2 and "--tol 0.5: must be above 0 and at most 0.01" in err and "Traceback" not in err
+    assert rc == 2 and "--tol 0.5: Input should be less than or equal to 0.01" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
 
 
 def test_a_missing_hsl_library_exits_2_before_solving(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "ma97")
     monkeypatch.setenv("KAFO_HSLLIB", str(tmp_path / "libhsl.so"))
     for command in (["predict", *SUBJECT], ["sweep", *SUBJECT, "--ka", "30"]):
-        rc = main([*command, "--out", str(tmp_path / "out")])
+        rc = main([*command, "--linear-solver", "ma97", "--out", str(tmp_path / "out")])
         err = capsys.readouterr().err
-        assert rc == 2 and "KAFO_LINEAR_SOLVER=ma97 needs the HSL library" in err and "Traceback" not in err
+        assert rc == 2 and "linear solver ma97 needs the HSL library" in err and "Traceback" not in err
         assert not (tmp_path / "out").exists()
 
 
@@ -115,10 +114,18 @@ def test_sweep_writes_json_csv_dashboard_and_opensim_files(tmp_path, capsys):
         assert (out / "predictions" / name).stat().st_size > 1000
 
 
-def test_a_bad_skip_unregularised_setting_exits_2_before_solving(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("KAFO_SKIP_UNREGULARISED", "sometimes")
-    for command in (["predict", *SUBJECT], ["sweep", *SUBJECT, "--ka", "30"]):
-        rc = main([*command, "--out", str(tmp_path / "out")])
-        err = capsys.readouterr().err
-        assert rc == 2 and "KAFO_SKIP_UNREGULARISED='sometimes'" in err and "Traceback" not in err
-        assert not (tmp_path / "out").exists()
+def test_a_preset_and_a_flag_that_overrides_it_exit_2_on_a_bad_value(tmp_path, capsys):
+    """--preset fills the settings; a flag given as well overrides it and is checked like any other."""
+    rc = main(["sweep", *SUBJECT, "--ka", "30", "--preset", "clinician", "--tol", "0.5", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--tol 0.5" in err and "Traceback" not in err and not (tmp_path / "o").exists()
+
+
+def test_the_settings_flags_build_the_preset_with_the_overrides():
+    from kafo_tuner.cli import settings_from_args
+
+    args = build_parser().parse_args(["sweep", *SUBJECT, "--preset", "clinician", "--max-iter", "3000",
+                                      "--restarts", "--out", "x"])
+    settings = settings_from_args(args)
+    assert (settings.mesh, settings.symmetric, settings.tolerance) == ("dense_support_fine", True, 1e-8)
+    assert settings.max_iterations == 3000 and settings.restarts

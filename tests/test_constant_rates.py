@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from kafo_tuner import predict
+from kafo_tuner import SolveSettings, predict
 from kafo_tuner.predict import CHECK_LIMITS
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.schemes]
 
 @pytest.fixture(scope="module")
 def pred(sci_subject):
-    return predict(sci_subject, mesh="coarse", collocation="constant_rates")
+    return predict(sci_subject, settings=SolveSettings(mesh="coarse", collocation="constant_rates"))
 
 
 def test_solved_in_two_stages_and_reports_both(pred):

@@ -10,12 +10,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from kafo_tuner import KneeTrajectory
 from kafo_tuner import derivatives as D
 from kafo_tuner import solve
 from kafo_tuner.ocp import CrutchOCP, ProblemSpec, build_mesh, default_bounds
 from kafo_tuner.patterns import load_pattern
+from kafo_tuner.settings import SolveSettings
 
 pytestmark = pytest.mark.skipif(D.compiler() is None, reason="needs a C compiler (gcc)")
 FLAGS = ("-O0",)  # the quickest to compile; the generated code is the same at -O1
@@ -88,7 +90,7 @@ def test_assembled_derivatives_equal_casadis(sci_model, library, collocation):
             assert np.count_nonzero(b) > 0
 
 
-def test_same_ipopt_iterations_as_casadis_derivatives(library, monkeypatch):
+def test_same_ipopt_iterations_as_casadis_derivatives(library):
     """Both routes give IPOPT the same numbers to round-off, so its first iterations are the same."""
     import importlib
 
@@ -98,9 +100,9 @@ def test_same_ipopt_iterations_as_casadis_derivatives(library, monkeypatch):
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     runs = {}
     for mode in ("expanded", "compiled"):
-        monkeypatch.setenv(solve.DERIVATIVES_ENV, mode)
         objectives = []
-        p = predict_module.predict(subject, mesh="coarse", symmetric=True, ipopt_options={"ipopt.max_iter": 25},
+        settings = SolveSettings(mesh="coarse", symmetric=True, max_iterations=25, derivatives=mode)
+        p = predict_module.predict(subject, settings=settings,
                                    progress=lambda it, info: objectives.append(info["objective"]))
         runs[mode] = (p.iterations, objectives)
     assert runs["compiled"][0] == runs["expanded"][0] == 25
@@ -112,18 +114,16 @@ def test_constant_rate_midpoints_are_left_to_casadi(sci_model, library):
     assert D.assembled_derivatives(_problem(sci_model, "constant_rates"), library) is None
 
 
-def test_derivative_mode_by_size_and_by_environment(sci_model, monkeypatch):
+def test_derivative_mode_by_size_and_by_setting(sci_model):
     ocp = _problem(sci_model, "trapezoidal")
-    monkeypatch.delenv(solve.DERIVATIVES_ENV, raising=False)
-    assert solve.derivative_mode(ocp) == solve.DEFAULT_DERIVATIVES == "expanded"
-    monkeypatch.setenv(solve.DERIVATIVES_ENV, "auto")
+    assert solve.derivative_mode(ocp) == solve.derivative_mode(ocp, SolveSettings().derivatives) == "expanded"
     points = sum(outs[0].shape[1] for _, outs in ocp.node_calls)
-    assert points < solve.COMPILED_MIN_POINTS and solve.derivative_mode(ocp) == "expanded"
-    monkeypatch.setenv(solve.DERIVATIVES_ENV, "Compiled")
-    assert solve.derivative_mode(ocp) == "compiled"
-    monkeypatch.setenv(solve.DERIVATIVES_ENV, "fast")
-    with pytest.raises(ValueError, match="KAFO_DERIVATIVES"):
-        solve.derivative_mode(ocp)
+    assert points < solve.COMPILED_MIN_POINTS and solve.derivative_mode(ocp, "auto") == "expanded"
+    assert solve.derivative_mode(ocp, SolveSettings(derivatives="compiled").derivatives) == "compiled"
+    with pytest.raises(ValueError, match="derivatives 'fast'"):
+        solve.derivative_mode(ocp, "fast")
+    with pytest.raises(ValidationError, match="derivatives"):  # the settings refuse it before any problem is built
+        SolveSettings(derivatives="fast")
 
 
 def test_a_failing_compiler_leaves_no_library_and_says_why(sci_model, tmp_path, monkeypatch):

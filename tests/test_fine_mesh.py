@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from kafo_tuner import predict
+from kafo_tuner import SolveSettings, predict
 from kafo_tuner.knee import describe_setting
 from kafo_tuner.measures import ClinicalMeasures
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def pred(sci_subject):
-    return predict(sci_subject, mesh="fine")
+    return predict(sci_subject, settings=SolveSettings(mesh="fine"))
 
 
 def _values(m: ClinicalMeasures) -> dict[str, float]:

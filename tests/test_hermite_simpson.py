@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from kafo_tuner import predict
+from kafo_tuner import SolveSettings, predict
 from kafo_tuner.predict import CHECK_LIMITS
 from kafo_tuner.results_store import ResultStore, cached_predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.schemes]
 
 @pytest.fixture(scope="module")
 def pred(sci_subject):
-    return predict(sci_subject, mesh="coarse", collocation="hermite_simpson")
+    return predict(sci_subject, settings=SolveSettings(mesh="coarse", collocation="hermite_simpson"))
 
 
 def test_midpoints_are_collocation_points_and_pass_the_check(pred):
@@ -31,7 +31,7 @@ def test_midpoints_are_collocation_points_and_pass_the_check(pred):
 
 
 def test_trapezoidal_solution_drifts_between_nodes_where_hermite_simpson_does_not(pred, sci_subject, kafo_cache):
-    trapezoidal = cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))
+    trapezoidal = cached_predict(sci_subject, settings=SolveSettings(mesh="coarse"), store=ResultStore(kafo_cache))
     # converged and holding at its nodes; between them it is a preview (the check does not pass it there)
     assert trapezoidal.converged and trapezoidal.extra["collocation"] == "trapezoidal"
     assert all(f.startswith("between_nodes.") for f in trapezoidal.check["failed"]), trapezoidal.check["failed"]

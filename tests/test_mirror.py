@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kafo_tuner import KneeTrajectory, PerLegKnee, predict
+from kafo_tuner import KneeTrajectory, PerLegKnee, SolveSettings, predict
 from kafo_tuner.dynamics import symbolic_model
 from kafo_tuner.model import COORDINATES
 from kafo_tuner.mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
@@ -152,7 +152,7 @@ def test_half_cycle_problem_is_the_whole_cycle_problem_mirrored(sci_model):
 
 @pytest.fixture(scope="module")
 def symmetric_locked(sci_subject):
-    return predict(sci_subject, mesh="coarse", symmetric=True)
+    return predict(sci_subject, settings=SolveSettings(mesh="coarse", symmetric=True))
 
 
 def test_symmetric_prediction_has_equal_sides(symmetric_locked):

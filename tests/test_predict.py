@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, Subject, build_model, predict
+from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, SolveSettings, Subject, build_model, predict
 from kafo_tuner.check import CHECK_LIMITS, point_errors, stacked_grf
 from kafo_tuner.results_store import ResultStore, cached_predict
 from kafo_tuner.solve import INFEASIBLE_STATUSES
@@ -25,23 +25,24 @@ from kafo_tuner.prediction import ROTATIONAL
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 KNEES = ("knee_angle_r", "knee_angle_l")
+COARSE = SolveSettings(mesh="coarse")
 
 
 @pytest.fixture(scope="module")
 def locked(sci_subject, kafo_cache):
-    return cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))
+    return cached_predict(sci_subject, settings=COARSE, store=ResultStore(kafo_cache))
 
 
 @pytest.fixture(scope="module")
 def flexed(sci_subject, locked, kafo_cache):
-    return cached_predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh="coarse", warm_start=locked,
+    return cached_predict(sci_subject, knee=KneeTrajectory(k_a=30), settings=COARSE, warm_start=locked,
                           store=ResultStore(kafo_cache))
 
 
 @pytest.fixture(scope="module")
 def per_leg(sci_subject, flexed):
     """Right knee k_a = 40 deg, left knee locked: one trajectory per leg."""
-    return predict(sci_subject, knee=PerLegKnee(right=KneeTrajectory(k_a=40), left=None), mesh="coarse",
+    return predict(sci_subject, knee=PerLegKnee(right=KneeTrajectory(k_a=40), left=None), settings=COARSE,
                    warm_start=flexed)
 
 
@@ -104,8 +105,7 @@ def test_a_prediction_via_another_mesh_ends_on_its_own_mesh_and_counts_both_solv
     Each solve is cut at 3 iterations (a converged default-mesh stage takes minutes): what is asserted is
     the staging, that both solves ran and count as the prediction's work, and that the answer says it is
     not converged."""
-    back = predict(sci_subject, mesh="coarse", warm_start=locked, via_mesh="default",
-                   ipopt_options={"ipopt.max_iter": 3})
+    back = predict(sci_subject, settings=COARSE.but(via_mesh="default", max_iterations=3), warm_start=locked)
     (stage,) = back.extra["stages"]
     assert stage["mesh"] == "default" and stage["iterations"] == 3 and not stage["converged"]
     assert back.mesh == "coarse" and back.q.shape[0] - 1 == 28  # 6 per swing, 1 per multiple support
@@ -117,7 +117,7 @@ def test_full_cycle_starts_from_its_half_cycle_only_when_that_converged(sci_subj
     """Cut at 3 iterations, the half-cycle stage stops unconverged: the full cycle is then started from the
     reference, not from that iterate, and both solves count as the prediction's work."""
     lines: list[str] = []
-    pred = predict(sci_subject, mesh="coarse", ipopt_options={"ipopt.max_iter": 3}, log=lines.append)
+    pred = predict(sci_subject, settings=COARSE.but(max_iterations=3), log=lines.append)
     (half,) = pred.extra["stages"]
     assert half["symmetric"] and not half["converged"] and half["iterations"] == 3
     assert pred.iterations == 6 and not pred.converged and not pred.extra["symmetric"]
@@ -134,8 +134,8 @@ def test_failed_solve_is_reported_not_raised(sci_subject, locked):
     # the stored locked-knee reference (the weak motor's own would be computed from scratch: minutes)
     reference = get_reference(build_model(sci_subject), load_pattern("four_point_alternating"),
                               observed=default_observed(sci_subject))
-    pred = predict(sci_subject, weak, knee=KneeTrajectory(k_a=50), mesh="coarse", warm_start=locked,
-                   ipopt_options={"ipopt.max_iter": 150}, reference=reference)
+    pred = predict(sci_subject, weak, knee=KneeTrajectory(k_a=50), settings=COARSE.but(max_iterations=150),
+                   warm_start=locked, reference=reference)
     assert not pred.converged and not pred.usable
     if pred.status in INFEASIBLE_STATUSES:
         assert "k_a=50" in pred.infeasible_reason and pred.status in pred.infeasible_reason

@@ -13,13 +13,12 @@ from __future__ import annotations
 import pytest
 
 from corruptions import between_node_jolt, dropped_contact, perturbed_q, shifted_knee
-from kafo_tuner import KneeTrajectory, check_prediction, predict
-from kafo_tuner.solve import tolerance_options
+from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction, predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = pytest.mark.slow
-TIGHT = tolerance_options(1e-8)
 MESH = "dense_support_fine"
+TIGHT = SolveSettings(mesh=MESH, symmetric=True, tolerance=1e-8)  # the clinician preset's
 
 # Halving the mesh: the locked knee is solved on dense_support (at 1e-8) before it is refined onto this mesh, so
 # each run compares the two itself. Halving dense_support moved no locked-knee measure by more than 1.2 % and the
@@ -30,7 +29,7 @@ HALVING_TOLERANCE = 0.05
 
 @pytest.fixture(scope="module")
 def locked(sci_subject):
-    return predict(sci_subject, mesh=MESH, symmetric=True, ipopt_options=TIGHT)
+    return predict(sci_subject, settings=TIGHT)
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +37,12 @@ def flexed(sci_subject, locked):
     """k_a = 30 deg as a sweep reaches it: from k_a = 20 deg, itself from the locked knee.
 
     Straight from the locked knee IPOPT's path depends on round-off: with the compiled derivatives
-    (derivatives.py, ``KAFO_DERIVATIVES=auto``) it ends in a neighbouring optimum (objective 0.048101, 2.63 cm)
-    where CasADi's own reached 0.048109 at 2.53 cm; through k_a = 20 deg both reach 0.048109 (docs/performance.md, speed
-    under Sweeps)."""
-    ka20 = predict(sci_subject, knee=KneeTrajectory(k_a=20), mesh=MESH, warm_start=locked,
-                   symmetric=True, ipopt_options=TIGHT)
+    (derivatives.py, ``SolveSettings(derivatives="auto")``) it ends in a neighbouring optimum (objective 0.048101,
+    2.63 cm) where CasADi's own reached 0.048109 at 2.53 cm; through k_a = 20 deg both reach 0.048109
+    (docs/performance.md, speed under Sweeps)."""
+    ka20 = predict(sci_subject, knee=KneeTrajectory(k_a=20), settings=TIGHT, warm_start=locked)
     assert ka20.converged
-    return predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh=MESH, warm_start=ka20,
-                   symmetric=True, ipopt_options=TIGHT)
+    return predict(sci_subject, knee=KneeTrajectory(k_a=30), settings=TIGHT, warm_start=ka20)
 
 
 @pytest.fixture(params=["locked", "flexed"])

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from kafo_tuner import KneeTrajectory, predict
+from kafo_tuner import KneeTrajectory, SolveSettings, predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = pytest.mark.slow
@@ -15,12 +15,12 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def locked(sci_subject):
-    return predict(sci_subject, mesh="default")
+    return predict(sci_subject, settings=SolveSettings(mesh="default"))
 
 
 @pytest.fixture(scope="module")
 def flexed(sci_subject, locked):
-    return predict(sci_subject, knee=KneeTrajectory(k_a=30), mesh="default", warm_start=locked)
+    return predict(sci_subject, knee=KneeTrajectory(k_a=30), settings=SolveSettings(mesh="default"), warm_start=locked)
 
 
 @pytest.fixture(params=["locked", "flexed"])

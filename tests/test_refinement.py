@@ -13,6 +13,7 @@ import pytest
 
 from kafo_tuner.knee import KneeTrajectory
 from kafo_tuner.predict import OBJECTIVE_RISE_LIMIT, _is_refinement, refinement_record
+from kafo_tuner.settings import SolveSettings
 
 
 def _pred(mesh="default", knee=None, objective=0.011, converged=True, collocation="trapezoidal"):
@@ -25,15 +26,15 @@ def _outcome(objective, converged=True):
 
 
 def test_only_the_same_setting_on_another_mesh_is_a_refinement():
-    ka30 = KneeTrajectory(k_a=30)
-    assert _is_refinement(_pred(), None, "fine", "trapezoidal")
-    assert _is_refinement(_pred(knee=ka30), ka30, "fine", "trapezoidal")
-    assert not _is_refinement(_pred(), None, "default", "trapezoidal")  # same mesh: a warm start
-    assert not _is_refinement(_pred(), ka30, "fine", "trapezoidal")  # locked knee starting a knee setting
-    assert not _is_refinement(_pred(knee=KneeTrajectory(k_a=40)), ka30, "fine", "trapezoidal")
-    assert not _is_refinement(_pred(converged=False), None, "fine", "trapezoidal")
-    assert not _is_refinement(_pred(collocation="constant_rates"), None, "fine", "trapezoidal")
-    assert not _is_refinement(None, None, "fine", "trapezoidal")
+    ka30, fine = KneeTrajectory(k_a=30), SolveSettings(mesh="fine")
+    assert _is_refinement(_pred(), None, fine)
+    assert _is_refinement(_pred(knee=ka30), ka30, fine)
+    assert not _is_refinement(_pred(), None, SolveSettings(mesh="default"))  # same mesh: a warm start
+    assert not _is_refinement(_pred(), ka30, fine)  # locked knee starting a knee setting
+    assert not _is_refinement(_pred(knee=KneeTrajectory(k_a=40)), ka30, fine)
+    assert not _is_refinement(_pred(converged=False), None, fine)
+    assert not _is_refinement(_pred(collocation="constant_rates"), None, fine)
+    assert not _is_refinement(None, None, fine)
 
 
 @pytest.mark.parametrize("fine, flagged", [(0.0108, False), (0.011 * (1 + OBJECTIVE_RISE_LIMIT) * 0.999, False),

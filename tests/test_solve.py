@@ -11,8 +11,9 @@ import re
 import casadi as ca
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
-from kafo_tuner import StopSolve
+from kafo_tuner import SolveSettings, StopSolve
 from kafo_tuner.solve import solve_ocp
 
 
@@ -105,16 +106,14 @@ def test_a_second_solver_of_the_same_problem_reuses_the_generated_derivatives():
     assert np.hypot(*warm.x) == pytest.approx(0.9, abs=1e-4)
 
 
-def test_kafo_linear_solver_selects_ipopts_linear_solver(monkeypatch, capfd):
-    """``KAFO_LINEAR_SOLVER=spral`` (built into CasADi's IPOPT) solves with SPRAL, to the optimum MUMPS reaches."""
-    from kafo_tuner.solve import LINEAR_SOLVER_ENV
-
+def test_the_linear_solver_setting_selects_ipopts_linear_solver(capfd):
+    """``SolveSettings(linear_solver="spral")`` (built into CasADi's IPOPT) solves with SPRAL, to the optimum
+    MUMPS (the default) reaches."""
     problem = Rosenbrock(0.95)
-    monkeypatch.delenv(LINEAR_SOLVER_ENV, raising=False)
     mumps = solve_ocp(problem, np.array([-1.2, 1.0]), options={"ipopt.print_level": 5})
     assert "linear solver MUMPS" in capfd.readouterr().out
-    monkeypatch.setenv(LINEAR_SOLVER_ENV, "SPRAL")
-    spral = solve_ocp(problem, np.array([-1.2, 1.0]), options={"ipopt.print_level": 5})
+    spral = solve_ocp(problem, np.array([-1.2, 1.0]), SolveSettings(linear_solver="SPRAL"),
+                      options={"ipopt.print_level": 5})
     banner = capfd.readouterr().out
     assert "linear solver spral" in banner.lower() and "MUMPS" not in banner
     assert mumps.converged and spral.converged
@@ -122,19 +121,23 @@ def test_kafo_linear_solver_selects_ipopts_linear_solver(monkeypatch, capfd):
     assert np.hypot(*spral.x) == pytest.approx(0.95, abs=1e-4)
 
 
-@pytest.mark.parametrize("solver, library, words", [
-    ("pardiso", None, "choose one of mumps, spral, ma27"),
-    ("ma57", "/nonexistent/libhsl.so", "KAFO_HSLLIB"),
-])
-def test_an_unusable_linear_solver_is_a_clear_error_before_any_solve(monkeypatch, solver, library, words):
-    from kafo_tuner.solve import HSL_LIBRARY_ENV, LINEAR_SOLVER_ENV
+def test_an_unknown_linear_solver_is_a_clear_error_before_any_solve():
+    from kafo_tuner.solve import linear_solver_options
 
-    monkeypatch.setenv(LINEAR_SOLVER_ENV, solver)
-    if library is not None:
-        monkeypatch.setenv(HSL_LIBRARY_ENV, library)
+    with pytest.raises(ValidationError, match="'mumps', 'spral', 'ma27'.*input_value='pardiso'"):
+        SolveSettings(linear_solver="pardiso")  # the settings refuse it: no solve can be asked for
+    with pytest.raises(ValueError, match="'pardiso': choose one of mumps, spral, ma27"):
+        linear_solver_options("pardiso")
+
+
+def test_an_hsl_solver_without_its_library_is_a_clear_error_before_any_solve(monkeypatch):
+    from kafo_tuner.data import HSL_LIBRARY_ENV
+
+    monkeypatch.setenv(HSL_LIBRARY_ENV, "/nonexistent/libhsl.so")
     seen = []
-    with pytest.raises(ValueError, match=words):
-        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=lambda it, info: seen.append(it))
+    with pytest.raises(ValueError, match="KAFO_HSLLIB"):
+        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), SolveSettings(linear_solver="ma57"),
+                  progress=lambda it, info: seen.append(it))
     assert seen == []  # IPOPT never started
 
 
@@ -144,8 +147,9 @@ def _iteration_lines(text: str) -> list[list[str]]:
 
 
 def test_the_free_variable_makes_ipopt_skip_the_unregularised_factorisation(monkeypatch, capfd):
-    """With ``KAFO_SKIP_UNREGULARISED=1`` and given derivatives, IPOPT solves one more variable, regularises the
-    Hessian at every iteration after its degeneracy test (lg(rg) always a number), and reaches the same optimum."""
+    """With ``SolveSettings(skip_unregularised=True)`` and given derivatives, IPOPT solves one more variable,
+    regularises the Hessian at every iteration after its degeneracy test (lg(rg) always a number), and reaches
+    the same optimum."""
     from kafo_tuner import solve
 
     problem = Rosenbrock(0.85)
@@ -153,13 +157,11 @@ def test_the_free_variable_makes_ipopt_skip_the_unregularised_factorisation(monk
                       {"ipopt.print_level": 0, "print_time": False})
     own = {opt: plain.get_function(name) for opt, name in solve._DERIVATIVE_FUNCTIONS.items()}
     monkeypatch.setattr(solve, "_compiled_derivatives", lambda ocp, log: own)  # Rosenbrock has no node library
-    monkeypatch.setenv(solve.DERIVATIVES_ENV, "compiled")
+    compiled = SolveSettings(derivatives="compiled")
     opts = {"ipopt.print_level": 5, "ipopt.tol": 1e-10}
-    monkeypatch.delenv(solve.SKIP_UNREGULARISED_ENV, raising=False)
-    without = solve_ocp(problem, np.array([-1.2, 1.0]), options=opts)
+    without = solve_ocp(problem, np.array([-1.2, 1.0]), compiled, options=opts)
     log_without = capfd.readouterr().out
-    monkeypatch.setenv(solve.SKIP_UNREGULARISED_ENV, "1")
-    with_free = solve_ocp(problem, np.array([-1.2, 1.0]), options=opts)
+    with_free = solve_ocp(problem, np.array([-1.2, 1.0]), compiled.but(skip_unregularised=True), options=opts)
     log_with = capfd.readouterr().out
     assert re.search(r"Total number of variables\.*:\s+2\b", log_without)
     assert re.search(r"Total number of variables\.*:\s+3\b", log_with)
@@ -197,11 +199,9 @@ def test_widened_derivatives_add_a_zero_row_and_column():
     assert np.allclose(hessw, expected)
 
 
-def test_a_bad_skip_unregularised_setting_is_a_clear_error_before_any_solve(monkeypatch):
-    from kafo_tuner.solve import SKIP_UNREGULARISED_ENV
-
-    monkeypatch.setenv(SKIP_UNREGULARISED_ENV, "maybe")
+def test_a_bad_skip_unregularised_setting_is_a_clear_error_before_any_solve():
     seen = []
-    with pytest.raises(ValueError, match="KAFO_SKIP_UNREGULARISED='maybe'"):
-        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), progress=lambda it, info: seen.append(it))
+    with pytest.raises(ValidationError, match="skip_unregularised\n.*input_value='maybe'"):
+        solve_ocp(Rosenbrock(), np.array([-1.2, 1.0]), SolveSettings(skip_unregularised="maybe"),
+                  progress=lambda it, info: seen.append(it))
     assert seen == []

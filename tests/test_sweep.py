@@ -15,6 +15,7 @@ from pydantic import ValidationError
 from kafo_tuner import Device, Subject
 from kafo_tuner.measures import Bilateral, ClinicalMeasures
 from kafo_tuner.results_store import ResultStore, engine_version, request_key
+from kafo_tuner.settings import DEFAULT_TOLERANCE, SolveSettings
 from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
                               csv_rows, expand_grid, keep_best, measure_spread, needs_second_start, planned_predictions,
@@ -46,7 +47,7 @@ def test_grid_expands_to_product_with_defaults_and_labels():
 
 
 def test_clearance_below_the_threshold_never_prints_as_the_threshold():
-    from kafo_tuner.sweep import _cm
+    from kafo_tuner.judging import _cm
 
     assert _cm(0.015, 0.02) == "1.5" and _cm(0.0196, 0.02) == "1.96"
     assert float(_cm(0.019996, 0.02)) < 2.0
@@ -112,67 +113,90 @@ def test_next_setting_is_the_one_nearest_to_a_solved_one():
 # ----------------------------------------------------------------------------- cache keys
 
 def test_request_key_depends_on_everything_that_determines_a_prediction(monkeypatch):
-    from kafo_tuner import KneeTrajectory
+    import hashlib
+    import json
 
-    monkeypatch.delenv("KAFO_LINEAR_SOLVER", raising=False)
+    from kafo_tuner import KneeTrajectory
+    from kafo_tuner.results_store import KEY_SCHEMA, _plain
 
     s, d, k = Subject(mass_kg=72, height_m=1.72, sex="male"), Device(), KneeTrajectory(k_a=30)
-    base = request_key(s, d, k, "four_point_alternating", "coarse")
+    coarse = SolveSettings(mesh="coarse")
+    base = request_key(s, d, k, "four_point_alternating", coarse)
     assert base == request_key(Subject(mass_kg=72.0, height_m=1.72, sex="male"), Device(), KneeTrajectory(30),
-                               "four_point_alternating", "coarse")
-    variants = [request_key(Subject(mass_kg=73, height_m=1.72, sex="male"), d, k, "four_point_alternating", "coarse"),
-                request_key(s, Device(knee_motor_peak_torque_nm=30), k, "four_point_alternating", "coarse"),
-                request_key(s, d, KneeTrajectory(k_a=30, t_c=0.6), "four_point_alternating", "coarse"),
-                request_key(s, d, None, "four_point_alternating", "coarse"),
-                request_key(s, d, k, "two_point", "coarse"),
-                request_key(s, d, k, "four_point_alternating", "default"),
-                request_key(s, d, k, "four_point_alternating", "coarse", {**engine_version(), "formulation": "x"}),
-                request_key(s, d, k, "four_point_alternating", "coarse", symmetric=True),
-                request_key(s, d, k, "four_point_alternating", "coarse", tolerance=1e-8),
-                request_key(s, d, k, "four_point_alternating", "coarse", max_iterations=100)]
+                               "four_point_alternating", SolveSettings(mesh="coarse"))
+    variants = [request_key(Subject(mass_kg=73, height_m=1.72, sex="male"), d, k, "four_point_alternating", coarse),
+                request_key(s, Device(knee_motor_peak_torque_nm=30), k, "four_point_alternating", coarse),
+                request_key(s, d, KneeTrajectory(k_a=30, t_c=0.6), "four_point_alternating", coarse),
+                request_key(s, d, None, "four_point_alternating", coarse),
+                request_key(s, d, k, "two_point", coarse),
+                request_key(s, d, k, "four_point_alternating", SolveSettings(mesh="default")),
+                request_key(s, d, k, "four_point_alternating", coarse, {**engine_version(), "formulation": "x"}),
+                request_key(s, d, k, "four_point_alternating", coarse.but(symmetric=True)),
+                request_key(s, d, k, "four_point_alternating", coarse.but(tolerance=1e-8)),
+                request_key(s, d, k, "four_point_alternating", coarse.but(max_iterations=100))]
     assert len({base, *variants}) == len(variants) + 1
-    # a full-cycle request at the default tolerance keeps the key it had before those options existed
-    assert base == request_key(s, d, k, "four_point_alternating", "coarse", symmetric=False, tolerance=None,
-                               max_iterations=None)
+    # a full-cycle request at the default tolerance keeps the key it had before those options existed: the
+    # request's own fields and the mesh, nothing of the settings left at their defaults
+    assert base == request_key(s, d, k, "four_point_alternating",
+                               coarse.but(symmetric=False, tolerance=DEFAULT_TOLERANCE, max_iterations=None))
+    before = {"schema": KEY_SCHEMA, "subject": _plain(s), "device": _plain(d), "knee": _plain(k),
+              "pattern": "four_point_alternating", "mesh": "coarse", "version": engine_version()}
+    assert base == hashlib.sha256(json.dumps(before, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    assert request_key(s, d, k, "four_point_alternating") == request_key(s, d, k, "four_point_alternating",
+                                                                         SolveSettings(mesh="default"))
     assert {"package", "formulation", "code", "data"} <= set(engine_version())
-    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "MUMPS")  # the default, named: the same key
-    assert request_key(s, d, k, "four_point_alternating", "coarse") == base
-    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "ma57")  # another linear solver: another path, its own key
-    assert request_key(s, d, k, "four_point_alternating", "coarse") not in {base, *variants}
+    # the default linear solver, named: the same key
+    assert request_key(s, d, k, "four_point_alternating", coarse.but(linear_solver="MUMPS")) == base
+    # another linear solver: another path, its own key
+    ma57 = request_key(s, d, k, "four_point_alternating", coarse.but(linear_solver="ma57"))
+    assert ma57 not in {base, *variants}
+    # the linear solver is the settings' alone: the environment variable that once chose it changes nothing
+    monkeypatch.setenv("KAFO_LINEAR_SOLVER", "ma57")
+    assert request_key(s, d, k, "four_point_alternating", coarse) == base
 
 
-def test_sweep_refuses_a_tolerance_ipopt_cannot_take():
-    from kafo_tuner.sweep import sweep
+def test_settings_refuse_a_tolerance_ipopt_cannot_take():
+    with pytest.raises(ValidationError, match="tolerance\n.*greater than 0"):
+        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]},
+              settings=SolveSettings(tolerance=0.0))
 
-    with pytest.raises(ValueError, match="tolerance must lie between 0 and 1"):
-        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]}, tolerance=0.0)
 
-
-def test_tolerance_options_reach_ipopt(sci_subject, kafo_cache):
+def test_the_tolerance_setting_reaches_ipopt(sci_subject, kafo_cache):
     """A tighter tolerance must reach IPOPT: the coarse locked knee solved to 1e-4 and again, from that
     solution, to 1e-8 ends with a far smaller constraint violation."""
     from kafo_tuner import predict
     from kafo_tuner.results_store import cached_predict
-    from kafo_tuner.solve import tolerance_options
 
-    loose = cached_predict(sci_subject, mesh="coarse", store=ResultStore(kafo_cache))  # test_predict's too
-    tight = predict(sci_subject, mesh="coarse", warm_start=loose, ipopt_options=tolerance_options(1e-8))
+    coarse = SolveSettings(mesh="coarse")
+    loose = cached_predict(sci_subject, settings=coarse, store=ResultStore(kafo_cache))  # test_predict's too
+    tight = predict(sci_subject, settings=coarse.but(tolerance=1e-8), warm_start=loose)
     assert loose.converged and tight.converged
     assert tight.extra["max_constraint_violation"] <= 1e-7 < loose.extra["max_constraint_violation"]
 
 
 @pytest.mark.parametrize("cap", [0, -3, 2.5, True])
-def test_sweep_refuses_an_iteration_cap_that_is_not_a_positive_whole_number(cap):
-    with pytest.raises(ValueError, match="max_iterations must be a positive whole number"):
-        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]}, max_iterations=cap)
+def test_settings_refuse_an_iteration_cap_that_is_not_a_positive_whole_number(cap):
+    with pytest.raises(ValidationError, match="max_iterations"):
+        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]},
+              settings=SolveSettings(max_iterations=cap))
 
 
 def test_symmetric_sweep_refuses_a_trajectory_per_leg():
-    from kafo_tuner.sweep import sweep
-
     with pytest.raises(ValueError, match="one knee trajectory for both legs"):
         sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30], "left": {"k_a": [20]}},
-              symmetric=True)
+              settings=SolveSettings(symmetric=True))
+
+
+@pytest.mark.parametrize("settings, words", [
+    (SolveSettings(collocation="hermite_simpson"), "trapezoidal collocation, not 'hermite_simpson'"),
+    (SolveSettings(mesh="very_fine"), "not 'very_fine'"),
+])
+def test_a_sweep_refuses_what_it_does_not_solve_before_any_solve(settings, words):
+    seen = []
+    with pytest.raises(ValueError, match=words):
+        sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), grid={"k_a": [30]}, settings=settings,
+              progress=seen.append)
+    assert seen == []
 
 
 def test_result_store_round_trip_is_atomic(tmp_path):
@@ -261,6 +285,10 @@ def test_recommendation_keeps_knee_locked_without_improvement_or_baseline():
 
 # ----------------------------------------------------------------------------- a real sweep
 
+COARSE = SolveSettings(mesh="coarse")  # the preview: minutes for a sweep
+RESTARTS = COARSE.but(restarts=True)
+
+
 @pytest.fixture(scope="module")
 def sci():
     return Subject(mass_kg=72.0, height_m=1.72, sex="male")
@@ -271,7 +299,7 @@ def small_sweep(sci, kafo_cache):
     if not ENGINE:
         pytest.skip("prediction engine not available")
     events = []
-    result = sweep(sci, Device(), {"k_a": [30], "k_s": [-0.3, 3.0]}, mesh="coarse", store=ResultStore(kafo_cache),
+    result = sweep(sci, Device(), {"k_a": [30], "k_s": [-0.3, 3.0]}, settings=COARSE, store=ResultStore(kafo_cache),
                    progress=lambda e: events.append(e) if e.kind != "iteration" else None)
     return result, events
 
@@ -319,7 +347,7 @@ def test_sweep_reports_measures_changes_motor_and_recommendation(small_sweep, ka
 def test_same_request_never_solves_twice(small_sweep, sci, kafo_cache):
     first, _ = small_sweep
     t0 = time.perf_counter()
-    again = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=ResultStore(kafo_cache))
+    again = sweep(sci, Device(), {"k_a": [30]}, settings=COARSE, store=ResultStore(kafo_cache))
     assert time.perf_counter() - t0 < 10.0
     assert again.baseline.from_cache and again.settings[0].from_cache
     assert again.settings[0].prediction_id == first.settings[0].prediction_id
@@ -401,7 +429,7 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
     first, _ = small_sweep  # the same locked knee and k_a 30 (coarse mesh), solved once from one start each
     store = ResultStore(kafo_cache)
     events = []
-    best = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True, progress=events.append)
+    best = sweep(sci, Device(), {"k_a": [30]}, settings=RESTARTS, store=store, progress=events.append)
     base, s = best.baseline, best.settings[0]
     assert [r.start for r in base.starts] == ["reference", s.label]
     # both passes are counted against one total from the first report: two first solves and two restarts
@@ -428,12 +456,12 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
         s.measures.stride_length_m - base.measures.stride_length_m)
     # the best of the starts is stored under its own key and read back, with its starts, without solving
     assert s.prediction_id == request_key(sci, Device(), s.parameters and expand_grid({"k_a": [30]})[0].knee,
-                                          DEFAULT_PATTERN, "coarse", engine_version(), restarts=True)
+                                          DEFAULT_PATTERN, RESTARTS, engine_version(), restarts=True)
     knee = expand_grid({"k_a": [30]})[0].knee  # and so is every restart's own solve, so a stopped sweep loses none
-    assert store.get_prediction_dict(request_key(sci, Device(), knee, DEFAULT_PATTERN, "coarse", engine_version(),
+    assert store.get_prediction_dict(request_key(sci, Device(), knee, DEFAULT_PATTERN, RESTARTS, engine_version(),
                                                  restarts=True, start="reference"))["measures"] == \
         s.starts[1].measures.model_dump()
-    again = sweep(sci, Device(), {"k_a": [30]}, mesh="coarse", store=store, restarts=True)
+    again = sweep(sci, Device(), {"k_a": [30]}, settings=RESTARTS, store=store)
     assert again.settings[0].from_cache and again.baseline.from_cache
     assert again.settings[0].starts == s.starts and again.settings[0].measures == s.measures
     assert csv_rows(best)[1]["starts"].startswith("best of")
@@ -496,7 +524,7 @@ class _FirstSolveStopped(InlineRunner):
 
     def submit(self, payload, on_iteration=None):
         if payload["knee"] == self.knee and not any(p["knee"] == self.knee for p in self.payloads):
-            payload = {**payload, "max_iterations": self.iterations}
+            payload = {**payload, "settings": {**payload["settings"], "max_iterations": self.iterations}}
         self.payloads.append(payload)
         return super().submit(payload, on_iteration)
 
@@ -511,7 +539,7 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
     knee30 = expand_grid({"k_a": [30]})[0].knee
     runner = _FirstSolveStopped(knee30.model_dump(mode="json"))
     events = []
-    result = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store, runner=runner,
+    result = sweep(sci, Device(), {"k_a": [20, 30]}, settings=COARSE, store=store, runner=runner,
                    progress=lambda e: events.append(e) if e.kind != "iteration" else None)
     s20, s30 = result.settings
     assert result.baseline.from_cache and s20.status == "solved" and s20.warm_start_from == "locked"
@@ -533,17 +561,17 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
     assert finished[2].label == "k_a=30 deg from k_a=20 deg"
     assert "solving again from locked" in finished[2].setting.error
     # nothing solved is lost: the stopped solve is stored under its start, the kept one under the setting's key
-    kept_stop = store.get_prediction_dict(request_key(sci, Device(), knee30, DEFAULT_PATTERN, "coarse",
+    kept_stop = store.get_prediction_dict(request_key(sci, Device(), knee30, DEFAULT_PATTERN, COARSE,
                                                       engine_version(), restarts=True, start="k_a=20 deg"))
     assert kept_stop["status"] == "Maximum_Iterations_Exceeded" and kept_stop["iterations"] == 3
-    again = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store)
+    again = sweep(sci, Device(), {"k_a": [20, 30]}, settings=COARSE, store=store)
     assert again.settings[1].from_cache and again.settings[1].starts == s30.starts
     assert again.settings[1].measures == s30.measures
     assert ("kept the one from locked" if again_from.usable else "none usable") in csv_rows(result)[2]["starts"]
     # a sweep stopped during the second start: run again, it goes straight to the second start
     store.path(s30.prediction_id).unlink()
     recorder = _FirstSolveStopped({"k_a": -1.0})  # stops nothing, records what is solved
-    resumed = sweep(sci, Device(), {"k_a": [20, 30]}, mesh="coarse", store=store, runner=recorder)
+    resumed = sweep(sci, Device(), {"k_a": [20, 30]}, settings=COARSE, store=store, runner=recorder)
     assert [p["warm_start"]["knee"] for p in recorder.payloads] == [None]  # only k_a 30 from the locked knee
     timeless = lambda starts: [r.model_dump(exclude={"solve_time_s"}) for r in starts]  # noqa: E731
     assert timeless(resumed.settings[1].starts) == timeless(s30.starts)  # the same solves, solve times apart

@@ -84,13 +84,15 @@ def test_form_shows_inline_validation(server, page):
     # the thorough choice asks for the configuration of the mesh study, and the API takes it
     page.select_option("#mesh", "dense_support")
     body = page.evaluate("() => buildRequest().body")
-    assert (body["mesh"], body["symmetric"], body["tolerance"], body["restarts"]) == ("dense_support", True, 1e-8, True)
+    how = body["settings"]
+    assert (how["mesh"], how["symmetric"], how["tolerance"], how["restarts"]) == ("dense_support", True, 1e-8, True)
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
     # the converged choice: that mesh halved, tight, one start each
     page.select_option("#mesh", "dense_support_fine")
     body = page.evaluate("() => buildRequest().body")
-    assert (body["mesh"], body["symmetric"], body["tolerance"]) == ("dense_support_fine", True, 1e-8)
-    assert "restarts" not in body
+    how = body["settings"]
+    assert (how["mesh"], how["symmetric"], how["tolerance"]) == ("dense_support_fine", True, 1e-8)
+    assert "restarts" not in how
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
     # a result solved from several starts lists, per setting, the starts and how far their measures lie apart
     page.evaluate("""() => {
@@ -205,17 +207,18 @@ def token_server(tmp_path_factory):
 def _cancelled_job(server) -> str:
     """A sweep cancelled after its locked knee, as the service stores it (the result of a stopped sweep)."""
     from api.jobs import JobStore
-    from kafo_tuner import Device, Subject
+    from kafo_tuner import Device, SolveSettings, Subject
     from kafo_tuner.results_store import ResultStore
     from kafo_tuner.sweep import SweepGrid, sweep
 
     body = {"subject": SCI, "device": {"knee_motor_peak_torque_nm": 30.0},
-            "grid": {"k_a": [25, 35, 45], "t_c": [0.6]}, "mesh": "coarse"}
+            "grid": {"k_a": [25, 35, 45], "t_c": [0.6]}, "settings": {"mesh": "coarse"}}
     r = httpx.post(f"{server.url}/v1/sweeps", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 202, r.text
     job_id = r.json()["id"]
     result = sweep(Subject(**SCI), Device(knee_motor_peak_torque_nm=30.0), SweepGrid(k_a=[25, 35, 45], t_c=[0.6]),
-                   mesh="coarse", store=ResultStore(server.cache), should_stop=lambda: True).model_dump(mode="json")
+                   settings=SolveSettings(mesh="coarse"), store=ResultStore(server.cache),
+                   should_stop=lambda: True).model_dump(mode="json")
     result["recommendation"]["label"] = "locked"  # what a cancelled sweep used to be shown as recommending
     store = JobStore(server.database_url)
     claimed = store.claim("web-test", 30)

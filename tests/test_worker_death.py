@@ -16,7 +16,7 @@ import httpx
 import pytest
 
 from api.testing import prepare_cache, start_server
-from kafo_tuner import Device, KneeTrajectory, Subject
+from kafo_tuner import Device, KneeTrajectory, SolveSettings, Subject
 from kafo_tuner.results_store import ResultStore, request_key
 from kafo_tuner.sweep import DEFAULT_PATTERN
 
@@ -97,7 +97,7 @@ def test_a_pool_worker_dies_within_seconds_of_its_parent(tmp_path):
 @pytest.mark.skipif(not ENGINE, reason="prediction engine not available")
 def test_sigkill_mid_solve_leaves_no_worker_and_the_restarted_service_finishes_the_job(tmp_path, kafo_cache):
     subject, device = Subject(**SCI), Device()
-    base_key = request_key(subject, device, None, DEFAULT_PATTERN, "coarse")
+    base_key = request_key(subject, device, None, DEFAULT_PATTERN, SolveSettings(mesh="coarse"))
     cache = prepare_cache(tmp_path / "cache")  # the setting below is solved here, not read from the shared cache
     if base_key in ResultStore(kafo_cache):  # the locked knee, if another module solved it: one solve, not two
         dst = ResultStore(cache).path(base_key)
@@ -105,7 +105,7 @@ def test_sigkill_mid_solve_leaves_no_worker_and_the_restarted_service_finishes_t
         shutil.copy(ResultStore(kafo_cache).path(base_key), dst)
     env = {"KAFO_DATABASE_URL": f"sqlite:///{tmp_path / 'jobs.db'}", "KAFO_CACHE_DIR": str(cache),
            "KAFO_WORKERS": "1", "KAFO_JOB_LEASE_S": "4"}
-    body = {"subject": SCI, "grid": {"k_a": [35]}, "mesh": "coarse"}
+    body = {"subject": SCI, "grid": {"k_a": [35]}, "settings": {"mesh": "coarse"}}
     server = start_server(env, log=tmp_path / "serve-1.log")
     try:
         r = httpx.post(f"{server.url}/v1/sweeps", json=body, timeout=10)
@@ -127,7 +127,7 @@ def test_sigkill_mid_solve_leaves_no_worker_and_the_restarted_service_finishes_t
     finally:
         server.stop()
     assert ResultStore(cache).get(request_key(subject, device, KneeTrajectory(k_a=35), DEFAULT_PATTERN,
-                                              "coarse")) is None  # the setting was not finished before the crash
+                                              SolveSettings(mesh="coarse"))) is None  # the setting was not finished before the crash
     server = start_server(env, log=tmp_path / "serve-2.log")
     try:
         deadline = time.monotonic() + SOLVE_TIMEOUT_S

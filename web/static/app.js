@@ -102,7 +102,8 @@ function buildRequest() {
                      dense_support_fine: { symmetric: true, tolerance: 1e-8 } };
   const accurate = ACCURATE[mesh] || {};
   const observed = observedWalk(errors);
-  return { body: { subject, device, grid, pattern: val("pattern"), mesh, ...accurate, ...(observed ? { observed } : {}) },
+  return { body: { subject, device, grid, pattern: val("pattern"), settings: { mesh, ...accurate },
+                   ...(observed ? { observed } : {}) },
            errors, n };
 }
 
@@ -133,7 +134,7 @@ function observedWalk(errors) {
 const FIELD_OF = { "subject.mass_kg": "mass_kg", "subject.height_m": "height_m", "subject.sex": "sex",
   "subject.hip_capacity": "hip_capacity", "device.knee_motor_peak_torque_nm": "motor_limit",
   "device.crutch_length_m": "crutch_length", "grid.k_a": "k_a", "grid.k_s": "k_s", "grid.k_w": "k_w",
-  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", mesh: "mesh",
+  "grid.t_c": "t_c", grid: "grid", pattern: "pattern", "settings.mesh": "mesh", settings: "mesh",
   "observed.cadence_steps_per_min": "obs_cadence", "observed.stride_length_m": "obs_stride",
   "observed.walking_speed_m_s": "obs_speed", "observed.hip_flexion_rom_deg": "obs_rom",
   "observed.foot_clearance_m": "obs_clear", observed: "observed" };
@@ -218,7 +219,8 @@ function fillForm(req) {
   }
   for (const p of ["k_s", "k_w", "t_c"]) if (g[p]) set(p, g[p].join(", "));
   if (req.pattern && [...$("pattern").options].some((o) => o.value === req.pattern)) set("pattern", req.pattern);
-  if (req.mesh) set("mesh", req.mesh);
+  const how = req.settings || req;  // jobs of API 0.1 gave the mesh at the top level
+  if (how.mesh && [...$("mesh").options].some((o) => o.value === how.mesh)) set("mesh", how.mesh);
   const o = req.observed || {};
   set("obs_cadence", o.cadence_steps_per_min); set("obs_stride", o.stride_length_m); set("obs_speed", o.walking_speed_m_s);
   if (o.hip_flexion_rom_deg) { set("obs_rom_r", o.hip_flexion_rom_deg.right); set("obs_rom_l", o.hip_flexion_rom_deg.left); }
@@ -241,7 +243,7 @@ function describe(req) {
     parts.push(`${p} ${g[p].length > 3 ? `${f(g[p][0])}–${f(g[p][g[p].length - 1])} (${g[p].length} values)` : g[p].map(f).join(", ")}`);
   }
   if (g.left) parts.push("own left-leg settings");
-  parts.push(`${req.mesh || "default"} mesh`);
+  parts.push(`${(req.settings || req).mesh || "default"} mesh`);
   return parts.join(" · ");
 }
 
