@@ -16,7 +16,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from kafo_tuner import __version__
-from kafo_tuner.results_store import ResultStore
+from kafo_tuner.study.results_store import ResultStore
 from web import STATIC_DIR
 
 from . import errors

@@ -6,7 +6,7 @@ import logging
 import threading
 from datetime import timedelta
 
-from kafo_tuner.results_store import ResultStore
+from kafo_tuner.study.results_store import ResultStore
 
 from .figure_store import FigureStore
 from .jobs import Job, JobStore, prediction_ids, utcnow

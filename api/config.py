@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from kafo_tuner.results_store import default_cache_dir
+from kafo_tuner.study.results_store import default_cache_dir
 
 
 def _data_home() -> Path:

@@ -1,7 +1,7 @@
 """Dashboard figures computed once and kept beside the results cache (``<cache>/figures``).
 
 A figure set is keyed by what it is drawn from (a prediction id and its label, or a job id) and
-by a digest of ``kafo_tuner/dashboard.py``, so a new drawing code draws again. Concurrent requests
+by a digest of ``kafo_tuner/study/dashboard.py``, so a new drawing code draws again. Concurrent requests
 for one key wait for the first to finish instead of each computing it.
 """
 
@@ -22,7 +22,7 @@ Figures = dict[str, dict[str, Any]]
 
 @lru_cache(maxsize=1)
 def _drawing_version() -> str:
-    from kafo_tuner import dashboard
+    from kafo_tuner.study import dashboard
 
     return hashlib.sha256(Path(dashboard.__file__).read_bytes()).hexdigest()[:12]
 

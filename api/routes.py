@@ -15,10 +15,10 @@ from fastapi import APIRouter, Body, Depends, HTTPException, Path as PathParam, 
 from fastapi.responses import JSONResponse
 
 from kafo_tuner import __version__
-from kafo_tuner.patterns import available_patterns
-from kafo_tuner.results_store import ResultStore
-from kafo_tuner.subject import Device, Subject
-from kafo_tuner.sweep import KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepResult, expand_grid
+from kafo_tuner.gait.patterns import available_patterns
+from kafo_tuner.study.results_store import ResultStore
+from kafo_tuner.model.subject import Device, Subject
+from kafo_tuner.study.sweep import KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepResult, expand_grid
 
 from .access import Client, current_client
 from .cleanup import remove_job
@@ -125,7 +125,7 @@ def _prediction(request: Request, result: SweepResult, label: str) -> tuple[Any,
 
 @lru_cache(maxsize=8)
 def _model(subject_json: str, device_json: str) -> Any:
-    from kafo_tuner.model import build_model
+    from kafo_tuner.model.crutch_model import build_model
 
     return build_model(Subject.model_validate_json(subject_json), Device.model_validate_json(device_json))
 
@@ -225,7 +225,7 @@ def sweep_figures(request: Request, job_id: JobId, client: Client) -> Response:
     result = _result_or_409(job)
 
     def make() -> dict[str, Any]:
-        from kafo_tuner.dashboard import figure_json, summary_figures
+        from kafo_tuner.study.dashboard import figure_json, summary_figures
 
         return {k: figure_json(v) for k, v in summary_figures(result).items()}
 
@@ -242,8 +242,8 @@ def prediction_figures(request: Request, job_id: JobId, label: Label, client: Cl
         raise HTTPException(409, f"setting {setting.label!r} has no prediction ({setting.status})")
 
     def make() -> dict[str, Any]:
-        from kafo_tuner.dashboard import figure_json
-        from kafo_tuner.dashboard import prediction_figures as build
+        from kafo_tuner.study.dashboard import figure_json
+        from kafo_tuner.study.dashboard import prediction_figures as build
 
         _, pred = _prediction(request, result, label)
         model = _model(result.subject.model_dump_json(), result.device.model_dump_json())

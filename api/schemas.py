@@ -8,13 +8,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
-from kafo_tuner.formulation import Formulation
-from kafo_tuner.observed import ObservedGait
-from kafo_tuner.knee import KneeTrajectory
-from kafo_tuner.patterns import available_patterns
-from kafo_tuner.settings import SolveSettings
-from kafo_tuner.subject import Device, Subject
-from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, LegGrid, SweepGrid, SweepResult,
+from kafo_tuner.ocp.formulation import Formulation
+from kafo_tuner.gait.observed import ObservedGait
+from kafo_tuner.gait.knee import KneeTrajectory
+from kafo_tuner.gait.patterns import available_patterns
+from kafo_tuner.ocp.settings import SolveSettings
+from kafo_tuner.model.subject import Device, Subject
+from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, LegGrid, SweepGrid, SweepResult,
                               Thresholds, planned_predictions, require_valid)
 
 JobStatusName = Literal["queued", "running", "done", "failed", "cancelled"]
@@ -141,7 +141,7 @@ class SettingsInput(SolveSettings):
     @field_validator("linear_solver")
     @classmethod
     def _loadable(cls, value: str) -> str:
-        from kafo_tuner.solve import linear_solver_options
+        from kafo_tuner.ocp.solve import linear_solver_options
 
         linear_solver_options(value)  # an HSL solver without the site's library: 422 now, not a failed sweep
         return value

@@ -69,7 +69,7 @@ def start_server(env: Mapping[str, str], port: int | None = None, log: Path | No
     log = log or Path(os.environ.get("TMPDIR", "/tmp")) / f"kafo-serve-{port}.log"
     full_env = {**os.environ, **env, "PYTHONUNBUFFERED": "1"}
     fh = open(log, "ab")
-    proc = subprocess.Popen([sys.executable, "-m", "kafo_tuner.cli", "serve", "--host", "127.0.0.1",
+    proc = subprocess.Popen([sys.executable, "-m", "kafo_tuner.cli.main", "serve", "--host", "127.0.0.1",
                              "--port", str(port), "--log-level", "warning", *extra_args],
                             env=full_env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     fh.close()

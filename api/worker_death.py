@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 
-from kafo_tuner.sweep import PoolRunner
+from kafo_tuner.study.sweep import PoolRunner
 
 PR_SET_PDEATHSIG = 1
 WATCH_EVERY_S = 1.0

@@ -1,7 +1,7 @@
 """Running queued jobs: claim from the job store, sweep on worker processes or a Dask cluster.
 
 One ``JobManager`` per service instance. Its job threads claim jobs (queued ones, and running
-ones whose lease expired because their instance died), run ``kafo_tuner.sweep`` with a shared
+ones whose lease expired because their instance died), run ``kafo_tuner.study.sweep`` with a shared
 runner — ``PoolRunner`` (KAFO_WORKERS processes) or ``DaskRunner`` (KAFO_DASK_SCHEDULER) — and
 write progress and results back. A heartbeat thread renews the leases of the jobs in hand. On an
 orderly shutdown the jobs in hand are put back in the queue; after a crash their leases expire
@@ -20,8 +20,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from kafo_tuner.results_store import ResultStore
-from kafo_tuner.sweep import DaskRunner, SweepEvent, sweep
+from kafo_tuner.study.results_store import ResultStore
+from kafo_tuner.study.sweep import DaskRunner, SweepEvent, sweep
 
 from .config import Settings
 from .jobs import Job, JobStore

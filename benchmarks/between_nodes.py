@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from kafo_tuner import KneeTrajectory, Prediction, SolveSettings, Subject, check_prediction, predict
-from kafo_tuner.check import BETWEEN_NODE_LIMITS
+from kafo_tuner.study.check import BETWEEN_NODE_LIMITS
 
 
 def _solve(mesh: str, knee, warm):

@@ -18,10 +18,10 @@ import casadi as ca
 import numpy as np
 
 from kafo_tuner import KneeTrajectory, Subject
-from kafo_tuner import derivatives as D
-from kafo_tuner.model import build_model
-from kafo_tuner.ocp import CrutchOCP, ProblemSpec, build_mesh, default_bounds
-from kafo_tuner.patterns import load_pattern
+from kafo_tuner.ocp import derivatives as D
+from kafo_tuner.model.crutch_model import build_model
+from kafo_tuner.ocp.problem import CrutchOCP, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.gait.patterns import load_pattern
 from timing import seconds_per_call
 
 FUNCTIONS = (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from kafo_tuner import Subject, build_model
-from kafo_tuner.dynamics import symbolic_model
+from kafo_tuner.model.dynamics import symbolic_model
 from timing import seconds_per_call
 
 

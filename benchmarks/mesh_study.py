@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 
 from kafo_tuner import KneeTrajectory, SolveSettings, Subject, predict
-from kafo_tuner.results_store import cached_predict
+from kafo_tuner.study.results_store import cached_predict
 
 
 def _flat(m) -> dict[str, float]:

@@ -23,8 +23,8 @@ import casadi as ca
 import numpy as np
 
 from kafo_tuner import Subject
-from kafo_tuner.model import build_model
-from kafo_tuner.ocp import NodeFunctions
+from kafo_tuner.model.crutch_model import build_model
+from kafo_tuner.ocp.problem import NodeFunctions
 from timing import seconds_per_call
 
 

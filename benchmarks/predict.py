@@ -28,9 +28,9 @@ from typing import Iterator
 os.environ.setdefault("GFORTRAN_UNBUFFERED_PRECONNECTED", "y")
 
 from kafo_tuner import KneeTrajectory, SolveSettings, Subject, predict
-from kafo_tuner.formulation import Formulation
-from kafo_tuner.ocp import DEFAULT_COST, STUDY_COST
-from kafo_tuner.settings import DEFAULT_TOLERANCE
+from kafo_tuner.ocp.formulation import Formulation
+from kafo_tuner.ocp.problem import DEFAULT_COST, STUDY_COST
+from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE
 
 
 @contextmanager

@@ -30,10 +30,10 @@ from pathlib import Path
 from mesh_study import _change, _flat, _progress
 
 from kafo_tuner import KneeTrajectory, SolveSettings, Subject, predict
-from kafo_tuner.ocp import MESH_SIZES, add_study_mesh
-from kafo_tuner.prediction import Prediction
-from kafo_tuner.settings import DEFAULT_TOLERANCE
-from kafo_tuner.sweep import score_components
+from kafo_tuner.ocp.problem import MESH_SIZES, add_study_mesh
+from kafo_tuner.study.prediction import Prediction
+from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE
+from kafo_tuner.study.sweep import score_components
 
 
 def _row(name: str, p: Prediction, wall_s: float) -> str:

@@ -15,7 +15,7 @@ problem's stage sizes, solved by both:
   stage (``--periodic``), doubling the state.
 
 Prints each solver's iterations, objective (the two must agree), its own time and time per iteration.
-Exact Hessians, MUMPS with METIS and one BLAS thread, as in ``kafo_tuner.solve``. Run alone:
+Exact Hessians, MUMPS with METIS and one BLAS thread, as in ``kafo_tuner.ocp.solve``. Run alone:
 ``python benchmarks/structured_kkt.py --periodic``.
 
 FATROP's dense kernels come from BLASFEO, which CasADi's wheel ships built for no particular CPU (no AVX).
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from kafo_tuner.solve import single_threaded_blas
+from kafo_tuner.ocp.solve import single_threaded_blas
 
 N_Q, N_GRF = 31, 18
 N_X, N_U = 4 * N_Q, 2 * N_Q + N_GRF

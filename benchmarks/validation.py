@@ -23,9 +23,9 @@ import time
 from pathlib import Path
 
 from kafo_tuner import SolveSettings, Subject
-from kafo_tuner.observed import STUDY_SCI_GAIT, ObservedGait
-from kafo_tuner.results_store import ResultStore
-from kafo_tuner.sweep import make_runner, sweep
+from kafo_tuner.gait.observed import STUDY_SCI_GAIT, ObservedGait
+from kafo_tuner.study.results_store import ResultStore
+from kafo_tuner.study.sweep import make_runner, sweep
 
 # seed 004, Results: the SCI subject's locked-knee experiment and the study's predictions
 EXPERIMENT = {"stride": 0.51, "cadence": 30.23, "clear_r": 3.60, "clear_l": 1.50, "rom_r": 58.0, "rom_l": 54.0}

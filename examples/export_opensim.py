@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from kafo_tuner import SolveSettings, Subject, build_model
-from kafo_tuner.osim import write_osim
-from kafo_tuner.results_store import cached_predict
+from kafo_tuner.model.osim import write_osim
+from kafo_tuner.study.results_store import cached_predict
 
 out = Path(sys.argv[1] if len(sys.argv) > 1 else "opensim_export")
 out.mkdir(parents=True, exist_ok=True)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from kafo_tuner import check_prediction
-from kafo_tuner.check import BETWEEN_NODE_LIMITS
-from kafo_tuner.knee import knee_for_side, knee_setting_from_dict
+from kafo_tuner.study.check import BETWEEN_NODE_LIMITS
+from kafo_tuner.gait.knee import knee_for_side, knee_setting_from_dict
 
 KNEES = ("knee_angle_r", "knee_angle_l")
 __all__ = ["test_converges_and_passes_independent_check", "test_knee_follows_trajectory_in_swing_and_is_locked_in_stance", "test_motor_and_hip_bounds_hold", "test_cycle_is_periodic_with_stride_shift", "test_ground_reactions_zero_in_swing_and_carry_the_weight", "test_measures_in_physiological_ranges"]

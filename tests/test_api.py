@@ -20,8 +20,8 @@ from api.app import create_app
 from api.config import Settings
 from api.testing import prepare_cache, start_server
 from kafo_tuner import PRESETS, Device, KneeTrajectory, SolveSettings, Subject
-from kafo_tuner.results_store import ResultStore, engine_version, request_key
-from kafo_tuner.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES
+from kafo_tuner.study.results_store import ResultStore, engine_version, request_key
+from kafo_tuner.study.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES
 
 try:
     from kafo_tuner import predict  # noqa: F401

@@ -23,8 +23,8 @@ from api.config import Settings
 from api.jobs import JobStore
 from api.testing import free_port, running_server
 from kafo_tuner import Device, SolveSettings, Subject
-from kafo_tuner.results_store import ResultStore
-from kafo_tuner.sweep import SweepGrid, sweep
+from kafo_tuner.study.results_store import ResultStore
+from kafo_tuner.study.sweep import SweepGrid, sweep
 
 SCI = {"mass_kg": 72.0, "height_m": 1.72, "sex": "male"}
 BODY = {"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "coarse"}}
@@ -300,7 +300,7 @@ def test_served_files_are_private_to_the_service_user(tmp_path):
 # ----------------------------------------------------------------------------- starting the server
 
 def _serve(args: list[str], env: dict[str, str], timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kafo_tuner.cli", "serve", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "kafo_tuner.cli.main", "serve", *args], capture_output=True, text=True,
                           env={**os.environ, **env}, timeout=timeout)
 
 
@@ -316,7 +316,7 @@ def test_beyond_loopback_with_a_token_a_request_without_it_gets_401(tmp_path):
     port = free_port()
     env = {"KAFO_DATABASE_URL": f"sqlite:///{tmp_path / 'jobs.db'}", "KAFO_CACHE_DIR": str(tmp_path / "cache"),
            "KAFO_WORKERS": "0", "KAFO_API_TOKEN": ALICE}
-    proc = subprocess.Popen([sys.executable, "-m", "kafo_tuner.cli", "serve", "--host", "0.0.0.0", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "kafo_tuner.cli.main", "serve", "--host", "0.0.0.0", "--port", str(port),
                              "--log-level", "warning"], env={**os.environ, **env}, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
@@ -358,7 +358,7 @@ def test_serve_refuses_bad_paths_and_urls_in_one_line(tmp_path, args, words):
 
 
 def test_token_command_prints_a_token_and_its_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "kafo_tuner.cli", "token", "ward-3"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "kafo_tuner.cli.main", "token", "ward-3"], capture_output=True, text=True)
     assert r.returncode == 0
     token = r.stdout.splitlines()[0].rsplit(" ", 1)[1]
     line = r.stdout.strip().splitlines()[-1]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from kafo_tuner.ocp import N_GRF, Guess, hermite_midpoints
-from kafo_tuner.patterns import CONTACTS
-from kafo_tuner.predict import between_node_errors
+from kafo_tuner.ocp.problem import N_GRF, Guess, hermite_midpoints
+from kafo_tuner.gait.patterns import CONTACTS
+from kafo_tuner.study.predict import between_node_errors
 
 G = 9.81
 

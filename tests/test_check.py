@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 
 from corruptions import between_node_jolt, copy_of, dropped_contact, perturbed_q, shifted_knee
-from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction, contact
-from kafo_tuner.check import BETWEEN_NODE_LIMITS, CHECK_LIMITS, check_trajectory, midpoints
-from kafo_tuner.ocp import N_GRF, hermite_midpoints
-from kafo_tuner.patterns import CONTACTS
-from kafo_tuner.predict import _guess_of
-from kafo_tuner.results_store import ResultStore, cached_predict
+from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction
+from kafo_tuner.model import contact
+from kafo_tuner.study.check import BETWEEN_NODE_LIMITS, CHECK_LIMITS, check_trajectory, midpoints
+from kafo_tuner.ocp.problem import N_GRF, hermite_midpoints
+from kafo_tuner.gait.patterns import CONTACTS
+from kafo_tuner.study.predict import _guess_of
+from kafo_tuner.study.results_store import ResultStore, cached_predict
 
 G = 9.81
 NODE_CHECKS = tuple(CHECK_LIMITS)

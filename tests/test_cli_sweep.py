@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from kafo_tuner.cli import build_parser, main
+from kafo_tuner.cli.main import build_parser, main
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -87,7 +87,7 @@ def test_bad_directories_exit_2_before_any_work(tmp_path, capsys, command, where
 
 
 def test_console_script_reports_bad_input(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "kafo_tuner.cli", "sweep", "--mass", "72", "--height", "1.72",
+    proc = subprocess.run([sys.executable, "-m", "kafo_tuner.cli.main", "sweep", "--mass", "72", "--height", "1.72",
                            "--sex", "robot", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "invalid choice" in proc.stderr
 
@@ -122,7 +122,7 @@ def test_a_preset_and_a_flag_that_overrides_it_exit_2_on_a_bad_value(tmp_path, c
 
 
 def test_the_settings_flags_build_the_preset_with_the_overrides():
-    from kafo_tuner.cli import settings_from_args
+    from kafo_tuner.cli.main import settings_from_args
 
     args = build_parser().parse_args(["sweep", *SUBJECT, "--preset", "clinician", "--max-iter", "3000",
                                       "--restarts", "--out", "x"])

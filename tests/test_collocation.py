@@ -12,11 +12,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from kafo_tuner.ocp import (GRF_SLICES, N_GRF, CrutchOCP, Guess, ProblemSpec, build_mesh, constant_rate_samples, default_bounds,
+from kafo_tuner.ocp.problem import (GRF_SLICES, N_GRF, CrutchOCP, Guess, ProblemSpec, build_mesh, constant_rate_samples, default_bounds,
                             rates_from_states)
-from kafo_tuner.patterns import CONTACTS, load_pattern
-from kafo_tuner.predict import _point_errors
-from kafo_tuner.reference import get_reference, resample
+from kafo_tuner.gait.patterns import CONTACTS, load_pattern
+from kafo_tuner.study.predict import _point_errors
+from kafo_tuner.ocp.reference import get_reference, resample
 
 PATTERN = load_pattern("four_point_alternating")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 
 from kafo_tuner import SolveSettings, predict
-from kafo_tuner.predict import CHECK_LIMITS
+from kafo_tuner.study.predict import CHECK_LIMITS
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = [pytest.mark.slow, pytest.mark.schemes]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from kafo_tuner import contact
+from kafo_tuner.model import contact
 from kafo_tuner.data import load_json
 
 GROUPS = contact.FOOT_GROUPS

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from kafo_tuner.dashboard import LEFT, RIGHT, joint_angles_figure
+from kafo_tuner.study.dashboard import LEFT, RIGHT, joint_angles_figure
 
 COORDS = ["pelvis_tilt", "pelvis_list", "lumbar_extension", "lumbar_bending", "hip_flexion_r", "hip_flexion_l",
           "knee_angle_r", "knee_angle_l"]

@@ -13,11 +13,11 @@ import pytest
 from pydantic import ValidationError
 
 from kafo_tuner import KneeTrajectory
-from kafo_tuner import derivatives as D
-from kafo_tuner import solve
-from kafo_tuner.ocp import CrutchOCP, ProblemSpec, build_mesh, default_bounds
-from kafo_tuner.patterns import load_pattern
-from kafo_tuner.settings import SolveSettings
+from kafo_tuner.ocp import derivatives as D
+from kafo_tuner.ocp import solve
+from kafo_tuner.ocp.problem import CrutchOCP, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.gait.patterns import load_pattern
+from kafo_tuner.ocp.settings import SolveSettings
 
 pytestmark = pytest.mark.skipif(D.compiler() is None, reason="needs a C compiler (gcc)")
 FLAGS = ("-O0",)  # the quickest to compile; the generated code is the same at -O1
@@ -41,13 +41,13 @@ def _problem(model, collocation: str) -> CrutchOCP:
 
 @pytest.fixture(scope="module")
 def library(sci_model, cache):
-    from kafo_tuner.ocp import NodeFunctions
+    from kafo_tuner.ocp.problem import NodeFunctions
 
     return D.compiled_library(NodeFunctions(sci_model))
 
 
 def test_library_is_compiled_once_and_then_loaded(library, sci_model, cache):
-    from kafo_tuner.ocp import NodeFunctions
+    from kafo_tuner.ocp.problem import NodeFunctions
 
     assert library.compiled_now and library.path.parent == cache / "compiled"
     again = D.compiled_library(NodeFunctions(sci_model))
@@ -56,7 +56,7 @@ def test_library_is_compiled_once_and_then_loaded(library, sci_model, cache):
 
 def test_library_evaluates_the_node_function(library, sci_model):
     """The compiled node outputs equal the interpreted node function's at a random input."""
-    from kafo_tuner.ocp import NodeFunctions
+    from kafo_tuner.ocp.problem import NodeFunctions
 
     f = NodeFunctions(sci_model).eval
     rng = np.random.default_rng(3)
@@ -96,7 +96,7 @@ def test_same_ipopt_iterations_as_casadis_derivatives(library):
 
     from kafo_tuner import Subject
 
-    predict_module = importlib.import_module("kafo_tuner.predict")
+    predict_module = importlib.import_module("kafo_tuner.study.predict")
     subject = Subject(mass_kg=72, height_m=1.72, sex="male")
     runs = {}
     for mode in ("expanded", "compiled"):
@@ -128,7 +128,7 @@ def test_derivative_mode_by_size_and_by_setting(sci_model):
 
 def test_a_failing_compiler_leaves_no_library_and_says_why(sci_model, tmp_path, monkeypatch):
     """``false`` stands in for a compiler that fails: no library is cached, and the solve would go on."""
-    from kafo_tuner.ocp import NodeFunctions
+    from kafo_tuner.ocp.problem import NodeFunctions
 
     monkeypatch.setenv("KAFO_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "false")

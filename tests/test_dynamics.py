@@ -7,8 +7,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kafo_tuner.model import COORDINATES, point_wrench
-from kafo_tuner.dynamics import inverse_dynamics, symbolic_model
+from kafo_tuner.model.crutch_model import COORDINATES, point_wrench
+from kafo_tuner.model.dynamics import inverse_dynamics, symbolic_model
 
 
 def _random_state(rng, n=31):

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from api.testing import running_server
-from kafo_tuner.opensim_files import read_storage
+from kafo_tuner.model.opensim_files import read_storage
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("kafo_cache")]
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -11,8 +11,8 @@ from __future__ import annotations
 import pytest
 
 from kafo_tuner import SolveSettings, predict
-from kafo_tuner.knee import describe_setting
-from kafo_tuner.measures import ClinicalMeasures
+from kafo_tuner.gait.knee import describe_setting
+from kafo_tuner.gait.measures import ClinicalMeasures
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = pytest.mark.slow

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from kafo_tuner.active_bounds import active_bounds, bound_limited
-from kafo_tuner.formulation import Formulation
-from kafo_tuner.observed import STUDY_SCI_GAIT, ObservedGait, default_observed
-from kafo_tuner.ocp import CrutchOCP, ProblemSpec, build_mesh, default_bounds
-from kafo_tuner.patterns import load_pattern
-from kafo_tuner.reference import get_reference, resample
-from kafo_tuner.template import gait_targets
+from kafo_tuner.ocp.active_bounds import active_bounds, bound_limited
+from kafo_tuner.ocp.formulation import Formulation
+from kafo_tuner.gait.observed import STUDY_SCI_GAIT, ObservedGait, default_observed
+from kafo_tuner.ocp.problem import CrutchOCP, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.gait.patterns import load_pattern
+from kafo_tuner.ocp.reference import get_reference, resample
+from kafo_tuner.ocp.template import gait_targets
 
 import casadi as ca
 

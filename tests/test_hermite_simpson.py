@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 
 from kafo_tuner import SolveSettings, predict
-from kafo_tuner.predict import CHECK_LIMITS
-from kafo_tuner.results_store import ResultStore, cached_predict
+from kafo_tuner.study.predict import CHECK_LIMITS
+from kafo_tuner.study.results_store import ResultStore, cached_predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = [pytest.mark.slow, pytest.mark.schemes]

@@ -7,9 +7,9 @@ import importlib
 from types import SimpleNamespace
 
 from kafo_tuner import Device, KneeTrajectory
-from kafo_tuner.check import CHECK_LIMITS, infeasibility_evidence
-from kafo_tuner.cli_predict import _not_usable_reason
-from kafo_tuner.solve import INFEASIBLE_STATUSES
+from kafo_tuner.study.check import CHECK_LIMITS, infeasibility_evidence
+from kafo_tuner.cli.predict import _not_usable_reason
+from kafo_tuner.ocp.solve import INFEASIBLE_STATUSES
 
 HIP_LIMITS = {"hip_flexion_r": 40.0, "hip_adduction_r": 33.2}
 WITHIN = {"knee_angle_r": 20.0, "knee_angle_l": 19.0, "hip_flexion_r": 39.9, "hip_adduction_r": 30.0}
@@ -64,7 +64,7 @@ def test_infeasibility_stop_is_reported_even_within_bounds():
 
 def test_predict_uses_the_check_modules_evidence():
     """``predict`` classifies its stops with this function (the names it imports)."""
-    predict_module = importlib.import_module("kafo_tuner.predict")  # ``kafo_tuner.predict`` is also the function
+    predict_module = importlib.import_module("kafo_tuner.study.predict")  # ``kafo_tuner.study.predict`` is also the function
     assert predict_module._infeasibility_evidence is infeasibility_evidence
 
 

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from kafo_tuner.interpolation import hermite, repeat_per_interval, subdivide
-from kafo_tuner.measures import compute_measures, measures_between_nodes
-from kafo_tuner.ocp import Guess, build_mesh
-from kafo_tuner.patterns import load_pattern
-from kafo_tuner.reference import resample
+from kafo_tuner.gait.interpolation import hermite, repeat_per_interval, subdivide
+from kafo_tuner.gait.measures import compute_measures, measures_between_nodes
+from kafo_tuner.ocp.problem import Guess, build_mesh
+from kafo_tuner.gait.patterns import load_pattern
+from kafo_tuner.ocp.reference import resample
 
 
 def _cubic(t):

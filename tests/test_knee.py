@@ -10,7 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 from kafo_tuner.data import load_json
-from kafo_tuner.knee import KneeTrajectory
+from kafo_tuner.gait.knee import KneeTrajectory
 
 SETTINGS = [
     KneeTrajectory(30),                      # device defaults

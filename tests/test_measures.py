@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kafo_tuner import Subject, build_model
-from kafo_tuner.measures import (
+from kafo_tuner.gait.measures import (
     Bilateral,
     ClinicalMeasures,
     cadence_steps_per_min,

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from kafo_tuner import KneeTrajectory, PerLegKnee
-from kafo_tuner import mesh as mesh_module
-from kafo_tuner.mesh import add_study_mesh, build_mesh, coarser_mesh, finer_mesh
-from kafo_tuner.patterns import load_pattern
+from kafo_tuner.ocp import mesh as mesh_module
+from kafo_tuner.ocp.mesh import add_study_mesh, build_mesh, coarser_mesh, finer_mesh
+from kafo_tuner.gait.patterns import load_pattern
 
 PATTERN = load_pattern("four_point_alternating")
 CYCLE_S = 4.3  # about the default SCI subject's reference cycle

@@ -13,11 +13,11 @@ import pinocchio as pin
 import pytest
 
 from kafo_tuner import KneeTrajectory, PerLegKnee, SolveSettings, predict
-from kafo_tuner.dynamics import symbolic_model
-from kafo_tuner.model import COORDINATES
-from kafo_tuner.mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
-from kafo_tuner.ocp import GRF_SLICES, Guess, build_mesh
-from kafo_tuner.patterns import load_pattern
+from kafo_tuner.model.dynamics import symbolic_model
+from kafo_tuner.model.crutch_model import COORDINATES
+from kafo_tuner.ocp.mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
+from kafo_tuner.ocp.problem import GRF_SLICES, Guess, build_mesh
+from kafo_tuner.gait.patterns import load_pattern
 
 S = np.diag([1.0, 1.0, -1.0])  # reflection through the plane z = 0
 
@@ -88,7 +88,7 @@ def _coarse_problems(model):
     """The coarse locked-knee problem over the whole cycle and over its first half (symmetric)."""
     from dataclasses import replace
 
-    from kafo_tuner.ocp import CrutchOCP, ProblemSpec, default_bounds
+    from kafo_tuner.ocp.problem import CrutchOCP, ProblemSpec, default_bounds
 
     mesh = build_mesh(load_pattern("four_point_alternating"), 4.0, None, "coarse")
     spec = ProblemSpec(mesh, None, default_bounds(model, 34.0), 0.1, 0.4)

@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kafo_tuner.model import COORDINATES
-from kafo_tuner.observed import ObservedGait
-from kafo_tuner.osim import coordinate_range, write_osim
+from kafo_tuner.model.crutch_model import COORDINATES
+from kafo_tuner.gait.observed import ObservedGait
+from kafo_tuner.model.osim import coordinate_range, write_osim
 
 IK_SCRIPT = Path(__file__).with_name("opensim_ik.py")
 ROWS = 31

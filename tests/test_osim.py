@@ -25,9 +25,9 @@ import pinocchio as pin
 import pytest
 
 from kafo_tuner import Device, Subject, build_model
-from kafo_tuner.dynamics import inverse_dynamics
-from kafo_tuner.model import Segment
-from kafo_tuner.osim import _xyz_body_fixed, osim_structure, write_osim
+from kafo_tuner.model.dynamics import inverse_dynamics
+from kafo_tuner.model.crutch_model import Segment
+from kafo_tuner.model.osim import _xyz_body_fixed, osim_structure, write_osim
 
 ORACLE = Path(__file__).with_name("opensim_oracle.py")
 HAVE_OPENSIM = importlib.util.find_spec("opensim") is not None  # finds it without importing it

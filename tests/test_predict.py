@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 
 from kafo_tuner import Device, KneeTrajectory, PerLegKnee, Prediction, SolveSettings, Subject, build_model, predict
-from kafo_tuner.check import CHECK_LIMITS, point_errors, stacked_grf
-from kafo_tuner.results_store import ResultStore, cached_predict
-from kafo_tuner.solve import INFEASIBLE_STATUSES
-from kafo_tuner.observed import default_observed
-from kafo_tuner.opensim_files import read_storage
-from kafo_tuner.patterns import load_pattern
-from kafo_tuner.reference import get_reference
-from kafo_tuner.prediction import ROTATIONAL
+from kafo_tuner.study.check import CHECK_LIMITS, point_errors, stacked_grf
+from kafo_tuner.study.results_store import ResultStore, cached_predict
+from kafo_tuner.ocp.solve import INFEASIBLE_STATUSES
+from kafo_tuner.gait.observed import default_observed
+from kafo_tuner.model.opensim_files import read_storage
+from kafo_tuner.gait.patterns import load_pattern
+from kafo_tuner.ocp.reference import get_reference
+from kafo_tuner.study.prediction import ROTATIONAL
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 KNEES = ("knee_angle_r", "knee_angle_l")

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kafo_tuner.ocp import build_mesh
-from kafo_tuner.patterns import load_pattern
-from kafo_tuner.observed import default_observed
-from kafo_tuner.reference import REFERENCE_MESH, ReferenceCycle, _stored_paths, reference_key
-from kafo_tuner.template import contact_paths, gait_targets, inverse_kinematics
+from kafo_tuner.ocp.problem import build_mesh
+from kafo_tuner.gait.patterns import load_pattern
+from kafo_tuner.gait.observed import default_observed
+from kafo_tuner.ocp.reference import REFERENCE_MESH, ReferenceCycle, _stored_paths, reference_key
+from kafo_tuner.ocp.template import contact_paths, gait_targets, inverse_kinematics
 
 PATTERN = load_pattern("four_point_alternating")
 
@@ -50,7 +50,7 @@ def test_default_subjects_have_a_stored_reference(fixture, request):
     model = request.getfixturevalue(fixture)
     key = reference_key(model, PATTERN, REFERENCE_MESH, default_observed(model.subject))
     stored = _stored_paths(key)[0]
-    assert stored.is_file(), f"missing stored reference {stored}; run python -m kafo_tuner.store_references"
+    assert stored.is_file(), f"missing stored reference {stored}; run python -m kafo_tuner.ocp.store_references"
     ref = ReferenceCycle.load(stored)
     assert ref.key == key and ref.mesh == REFERENCE_MESH
     assert all(s.get("converged", True) for s in ref.stages)

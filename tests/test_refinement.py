@@ -11,9 +11,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from kafo_tuner.knee import KneeTrajectory
-from kafo_tuner.predict import OBJECTIVE_RISE_LIMIT, _is_refinement, refinement_record
-from kafo_tuner.settings import SolveSettings
+from kafo_tuner.gait.knee import KneeTrajectory
+from kafo_tuner.study.predict import OBJECTIVE_RISE_LIMIT, _is_refinement, refinement_record
+from kafo_tuner.ocp.settings import SolveSettings
 
 
 def _pred(mesh="default", knee=None, objective=0.011, converged=True, collocation="trapezoidal"):
@@ -61,10 +61,10 @@ def ocp_pair(request, sci_model):
     """The coarse problem and the one that halves each of its intervals (symbolic only, nothing solved)."""
     from dataclasses import replace
 
-    from kafo_tuner.ocp import DEFAULT_COST, CrutchOCP, Mesh, ProblemSpec, build_mesh, default_bounds
-    from kafo_tuner.patterns import load_pattern
-    from kafo_tuner.predict import _nodes_for
-    from kafo_tuner.template import gait_targets
+    from kafo_tuner.ocp.problem import DEFAULT_COST, CrutchOCP, Mesh, ProblemSpec, build_mesh, default_bounds
+    from kafo_tuner.gait.patterns import load_pattern
+    from kafo_tuner.study.predict import _nodes_for
+    from kafo_tuner.ocp.template import gait_targets
 
     pat = load_pattern("four_point_alternating")
     targets = gait_targets(sci_model, pat)
@@ -98,7 +98,7 @@ def _index_valued(ocp):
 def test_constraint_multipliers_follow_their_scaling_with_the_interval(ocp_pair):
     """Index-linear multipliers map exactly: point constraints halve (node j of the fine mesh sits at coarse
     index j/2), defects take the costate at their own half interval ((i - 0.5) / 2), global rows are copied."""
-    from kafo_tuner.refine import halved_constraint_multipliers
+    from kafo_tuner.study.refine import halved_constraint_multipliers
 
     coarse, fine = ocp_pair
     lam = halved_constraint_multipliers(coarse, fine, _index_valued(coarse))
@@ -126,7 +126,7 @@ def test_constraint_multipliers_follow_their_scaling_with_the_interval(ocp_pair)
 
 
 def test_bound_multipliers_halve_at_nodes_and_keep_durations(ocp_pair):
-    from kafo_tuner.refine import halved_bound_multipliers
+    from kafo_tuner.study.refine import halved_bound_multipliers
 
     coarse, fine = ocp_pair
     parts = [np.repeat(np.arange(coarse.N + 1, dtype=float), n) for _, n in coarse.layout]
@@ -141,7 +141,7 @@ def test_bound_multipliers_halve_at_nodes_and_keep_durations(ocp_pair):
 
 
 def test_only_a_halving_mesh_takes_the_multipliers(ocp_pair, sci_model):
-    from kafo_tuner.refine import halved_constraint_multipliers
+    from kafo_tuner.study.refine import halved_constraint_multipliers
 
     coarse, fine = ocp_pair
     with pytest.raises(ValueError, match="halve every interval"):

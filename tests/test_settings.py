@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from kafo_tuner.settings import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, PRESETS, SolveSettings
+from kafo_tuner.ocp.settings import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, PRESETS, SolveSettings
 
 DEFAULT = SolveSettings()
 
@@ -119,7 +119,7 @@ def test_a_field_that_changes_only_ipopts_path_leaves_the_key(change):
 # ----------------------------------------------------------------------------- IPOPT's options
 
 def test_the_defaults_add_no_ipopt_option_to_the_solvers_own_defaults():
-    from kafo_tuner.solve import IPOPT_DEFAULTS
+    from kafo_tuner.ocp.solve import IPOPT_DEFAULTS
 
     assert DEFAULT.ipopt() == {}
     assert IPOPT_DEFAULTS["ipopt.tol"] == IPOPT_DEFAULTS["ipopt.constr_viol_tol"] == DEFAULT_TOLERANCE

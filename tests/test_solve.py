@@ -14,7 +14,7 @@ import pytest
 from pydantic import ValidationError
 
 from kafo_tuner import SolveSettings, StopSolve
-from kafo_tuner.solve import solve_ocp
+from kafo_tuner.ocp.solve import solve_ocp
 
 
 class Rosenbrock:
@@ -80,7 +80,7 @@ def test_mumps_blas_runs_on_one_thread(monkeypatch):
     import ctypes
     from pathlib import Path
 
-    from kafo_tuner.solve import single_threaded_blas
+    from kafo_tuner.ocp.solve import single_threaded_blas
 
     lib = Path(ca.__file__).parent / "libcasadi-tp-openblas.so.0"
     if not lib.exists():
@@ -92,7 +92,7 @@ def test_mumps_blas_runs_on_one_thread(monkeypatch):
 
 def test_a_second_solver_of_the_same_problem_reuses_the_generated_derivatives():
     """A warm-start solver (other IPOPT options) takes the first solver's Hessian, Jacobian and gradient."""
-    from kafo_tuner.solve import _SOLVERS
+    from kafo_tuner.ocp.solve import _SOLVERS
 
     problem = Rosenbrock(0.9)
     cold = solve_ocp(problem, np.array([-1.2, 1.0]))
@@ -122,7 +122,7 @@ def test_the_linear_solver_setting_selects_ipopts_linear_solver(capfd):
 
 
 def test_an_unknown_linear_solver_is_a_clear_error_before_any_solve():
-    from kafo_tuner.solve import linear_solver_options
+    from kafo_tuner.ocp.solve import linear_solver_options
 
     with pytest.raises(ValidationError, match="'mumps', 'spral', 'ma27'.*input_value='pardiso'"):
         SolveSettings(linear_solver="pardiso")  # the settings refuse it: no solve can be asked for
@@ -150,7 +150,7 @@ def test_the_free_variable_makes_ipopt_skip_the_unregularised_factorisation(monk
     """With ``SolveSettings(skip_unregularised=True)`` and given derivatives, IPOPT solves one more variable,
     regularises the Hessian at every iteration after its degeneracy test (lg(rg) always a number), and reaches
     the same optimum."""
-    from kafo_tuner import solve
+    from kafo_tuner.ocp import solve
 
     problem = Rosenbrock(0.85)
     plain = ca.nlpsol("plain", "ipopt", {"x": problem.x, "p": problem.p, "f": problem.f, "g": problem.g},
@@ -178,7 +178,7 @@ def test_the_free_variable_makes_ipopt_skip_the_unregularised_factorisation(monk
 
 def test_widened_derivatives_add_a_zero_row_and_column():
     """The widened gradient, Jacobian and Hessian equal the originals with zeros for the extra variable."""
-    from kafo_tuner.solve import _DERIVATIVE_FUNCTIONS, widened_derivatives
+    from kafo_tuner.ocp.solve import _DERIVATIVE_FUNCTIONS, widened_derivatives
 
     problem = Rosenbrock()
     plain = ca.nlpsol("plain", "ipopt", {"x": problem.x, "p": problem.p, "f": problem.f, "g": problem.g},

@@ -23,9 +23,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from kafo_tuner import Subject, build_model, contact
-from kafo_tuner.dynamics import inverse_dynamics, symbolic_model
-from kafo_tuner.model import point_wrench
+from kafo_tuner import Subject, build_model
+from kafo_tuner.model import contact
+from kafo_tuner.model.dynamics import inverse_dynamics, symbolic_model
+from kafo_tuner.model.crutch_model import point_wrench
 
 G = 9.81
 SIDES = ("r", "l")

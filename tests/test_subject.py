@@ -8,7 +8,7 @@ import pytest
 from pydantic import ValidationError
 
 from kafo_tuner import Device, Subject
-from kafo_tuner.cli import main
+from kafo_tuner.cli.main import main
 
 
 @pytest.mark.parametrize("field,value,fragment", [

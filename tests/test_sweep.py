@@ -13,10 +13,10 @@ import pytest
 from pydantic import ValidationError
 
 from kafo_tuner import Device, Subject
-from kafo_tuner.measures import Bilateral, ClinicalMeasures
-from kafo_tuner.results_store import ResultStore, engine_version, request_key
-from kafo_tuner.settings import DEFAULT_TOLERANCE, SolveSettings
-from kafo_tuner.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
+from kafo_tuner.gait.measures import Bilateral, ClinicalMeasures
+from kafo_tuner.study.results_store import ResultStore, engine_version, request_key
+from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE, SolveSettings
+from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
                               csv_rows, expand_grid, keep_best, measure_spread, needs_second_start, planned_predictions,
                               recommend, require_valid, restart_starts, second_start, spread_text, sweep)
@@ -47,7 +47,7 @@ def test_grid_expands_to_product_with_defaults_and_labels():
 
 
 def test_clearance_below_the_threshold_never_prints_as_the_threshold():
-    from kafo_tuner.judging import _cm
+    from kafo_tuner.study.judging import _cm
 
     assert _cm(0.015, 0.02) == "1.5" and _cm(0.0196, 0.02) == "1.96"
     assert float(_cm(0.019996, 0.02)) < 2.0
@@ -98,7 +98,7 @@ def test_invalid_settings_are_reported_not_raised():
 def test_next_setting_is_the_one_nearest_to_a_solved_one():
     plans = expand_grid({"k_a": [50, 20, 40, 30]})
     state = _State(todo=list(plans))
-    from kafo_tuner.sweep import _LOCKED_PARAMS, _Solved
+    from kafo_tuner.study.sweep import _LOCKED_PARAMS, _Solved
 
     state.solved.append(_Solved("locked", _LOCKED_PARAMS, {}, True))
     order = []
@@ -117,7 +117,7 @@ def test_request_key_depends_on_everything_that_determines_a_prediction(monkeypa
     import json
 
     from kafo_tuner import KneeTrajectory
-    from kafo_tuner.results_store import KEY_SCHEMA, _plain
+    from kafo_tuner.study.results_store import KEY_SCHEMA, _plain
 
     s, d, k = Subject(mass_kg=72, height_m=1.72, sex="male"), Device(), KneeTrajectory(k_a=30)
     coarse = SolveSettings(mesh="coarse")
@@ -165,7 +165,7 @@ def test_the_tolerance_setting_reaches_ipopt(sci_subject, kafo_cache):
     """A tighter tolerance must reach IPOPT: the coarse locked knee solved to 1e-4 and again, from that
     solution, to 1e-8 ends with a far smaller constraint violation."""
     from kafo_tuner import predict
-    from kafo_tuner.results_store import cached_predict
+    from kafo_tuner.study.results_store import cached_predict
 
     coarse = SolveSettings(mesh="coarse")
     loose = cached_predict(sci_subject, settings=coarse, store=ResultStore(kafo_cache))  # test_predict's too

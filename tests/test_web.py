@@ -208,8 +208,8 @@ def _cancelled_job(server) -> str:
     """A sweep cancelled after its locked knee, as the service stores it (the result of a stopped sweep)."""
     from api.jobs import JobStore
     from kafo_tuner import Device, SolveSettings, Subject
-    from kafo_tuner.results_store import ResultStore
-    from kafo_tuner.sweep import SweepGrid, sweep
+    from kafo_tuner.study.results_store import ResultStore
+    from kafo_tuner.study.sweep import SweepGrid, sweep
 
     body = {"subject": SCI, "device": {"knee_motor_peak_torque_nm": 30.0},
             "grid": {"k_a": [25, 35, 45], "t_c": [0.6]}, "settings": {"mesh": "coarse"}}

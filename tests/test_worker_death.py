@@ -17,8 +17,8 @@ import pytest
 
 from api.testing import prepare_cache, start_server
 from kafo_tuner import Device, KneeTrajectory, SolveSettings, Subject
-from kafo_tuner.results_store import ResultStore, request_key
-from kafo_tuner.sweep import DEFAULT_PATTERN
+from kafo_tuner.study.results_store import ResultStore, request_key
+from kafo_tuner.study.sweep import DEFAULT_PATTERN
 
 try:
     from kafo_tuner import predict  # noqa: F401

@@ -1,0 +1,1 @@
+"""The command line: ``kafo-tuner model|predict|sweep|serve``."""

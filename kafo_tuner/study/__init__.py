@@ -1,0 +1,1 @@
+"""One prediction and a sweep of them: the pipeline, the independent check, the decision, the cache, the dashboards."""
