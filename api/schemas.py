@@ -162,9 +162,10 @@ class SweepRequest(BaseModel):
     grid: StrictSweepGrid
     pattern: str = Field(DEFAULT_PATTERN, description="Crutch gait pattern.",
                          json_schema_extra={"enum": available_patterns() or [DEFAULT_PATTERN]})
-    settings: SettingsInput = Field(default_factory=SettingsInput, description=(
+    settings: SettingsInput = Field(default_factory=lambda: SettingsInput(preset="clinician"), description=(
         "How every prediction is solved: a preset ('preview', 'clinician', 'study') and any field changed from "
-        "it; omitted: the default mesh, whole cycle, tolerance 1e-4, one start."))
+        "it, or fields alone (on the library's defaults: default mesh, whole cycle, tolerance 1e-4). Omitted: the "
+        "clinician path. Anything coarser or looser is a preview (``preview`` in the result)."))
     thresholds: ThresholdsInput = Field(default_factory=ThresholdsInput,
                                         description="When to warn (not part of the solve).")
     observed: ObservedGait | None = Field(None, description=(

@@ -137,6 +137,15 @@ def test_a_request_of_api_0_1_is_read_with_its_settings_moved_in():
     assert old.settings == new.settings and old.total_predictions == new.total_predictions
 
 
+def test_a_request_without_settings_is_solved_on_the_clinician_path():
+    from api.schemas import SweepRequest
+
+    plain = SweepRequest.model_validate({"subject": SCI, "grid": {"k_a": [30]}})
+    assert plain.settings.preset == "clinician" and not plain.settings.is_preview
+    given = SweepRequest.model_validate({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "coarse"}})
+    assert given.settings.preset is None and given.settings.is_preview  # fields alone: the library's defaults
+
+
 def test_malformed_json_is_422(api_only):
     r = api_only.post("/v1/sweeps", content=b"{not json", headers={"Content-Type": "application/json"})
     assert r.status_code == 422

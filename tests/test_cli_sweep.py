@@ -129,3 +129,12 @@ def test_the_settings_flags_build_the_preset_with_the_overrides():
     settings = settings_from_args(args)
     assert (settings.mesh, settings.symmetric, settings.tolerance) == ("dense_support_fine", True, 1e-8)
     assert settings.max_iterations == 3000 and settings.restarts
+
+
+def test_without_any_settings_flag_the_cli_solves_the_clinician_path_and_a_flag_alone_changes_the_defaults():
+    from kafo_tuner.cli.main import settings_from_args
+
+    plain = settings_from_args(build_parser().parse_args(["sweep", *SUBJECT, "--out", "x"]))
+    assert plain.preset == "clinician" and not plain.is_preview
+    coarse = settings_from_args(build_parser().parse_args(["sweep", *SUBJECT, "--mesh", "coarse", "--out", "x"]))
+    assert coarse.preset is None and (coarse.mesh, coarse.symmetric, coarse.tolerance) == ("coarse", False, 1e-4)

@@ -140,3 +140,35 @@ def test_tolerance_and_iteration_cap_map_to_ipopts_option_names():
 def test_further_ipopt_options_are_passed_on_and_win():
     opts = SolveSettings(max_iterations=25, ipopt_options={"ipopt.mu_init": 1e-3, "ipopt.max_iter": 7}).ipopt()
     assert opts == {"ipopt.max_iter": 7, "ipopt.mu_init": 1e-3}
+
+
+# ----------------------------------------------------------------------------- preview or clinician path
+
+@pytest.mark.parametrize("settings, preview", [
+    (SolveSettings(preset="clinician"), False), (SolveSettings(preset="study"), False),
+    (SolveSettings(preset="clinician", mesh="dense_support_very_fine"), False),  # finer still: not a preview
+    (SolveSettings(preset="preview"), True), (SolveSettings(), True),
+    (SolveSettings(preset="clinician", tolerance=1e-6), True),      # looser than the mesh study's tolerance
+    (SolveSettings(preset="clinician", symmetric=False), True),     # the whole cycle was not in the mesh study
+    (SolveSettings(preset="clinician", mesh="dense_support"), True)])  # the coarser of the two study meshes
+def test_only_the_clinician_path_or_finer_is_not_a_preview(settings, preview):
+    assert settings.is_preview is preview
+    assert settings.describe().endswith("(preview)") is preview
+
+
+def test_a_sweep_solved_as_a_preview_says_so_in_its_result_table_and_dashboard(tmp_path):
+    """A sweep stopped before any solve still carries how it was solved (no solver run needed)."""
+    from kafo_tuner import Device, Subject, sweep
+    from kafo_tuner.study.dashboard import dashboard_html
+    from kafo_tuner.study.sweep import csv_rows
+
+    def stopped(settings):
+        return sweep(Subject(mass_kg=72, height_m=1.72, sex="male"), Device(), {"k_a": [30]}, settings=settings,
+                     store=tmp_path, should_stop=lambda: True)
+
+    preview, clinician = stopped(SolveSettings(preset="preview")), stopped(SolveSettings(preset="clinician"))
+    assert preview.preview and not clinician.preview
+    assert {r["accuracy"] for r in csv_rows(preview)} == {"preview"}
+    assert {r["accuracy"] for r in csv_rows(clinician)} == {"clinician"}
+    assert "<b>Preview</b>" in dashboard_html(preview, {}, None)
+    assert "<b>Preview</b>" not in dashboard_html(clinician, {}, None)

@@ -163,6 +163,7 @@ def test_sweep_from_the_form_to_the_dashboard(server, page):
     page.wait_for_selector('body[data-setting]', timeout=120_000)
     assert page.locator("#rec-title").inner_text().startswith(("Recommended", "No recommendation"))
     assert "eligible" in page.locator("#recommendation .rule").text_content()  # inside a closed <details>
+    assert "not to decide" in page.locator("#preview-note").inner_text()  # the coarse mesh says it is a preview
     assert page.locator("#fig-measures .main-svg").count() > 0
     assert page.locator("#fig-change .main-svg").count() > 0
     assert page.locator("#settings-table tr").count() == 3
@@ -278,7 +279,8 @@ def test_drop_downs_fit_their_text_and_the_page_works_offline(token_server, page
             const room = el.clientWidth - parseFloat(cs.paddingLeft) - parseFloat(cs.paddingRight) - 16;
             return [...el.options].map(o => [o.text, ctx.measureText(o.text).width <= room]); }""", sel)
         assert all(ok for _, ok in fits), (sel, fits)
-    assert page.locator("#mesh-hint").inner_text().startswith("A sweep of four settings")
+    assert page.input_value("#mesh") == "dense_support_fine"  # the clinician path unless the user asks otherwise
+    assert page.locator("#mesh-hint").inner_text().startswith("The clinician path")
     assert httpx.get(f"{token_server.url}/favicon.ico").status_code == 200
     page.goto(f"{token_server.url}/docs")
     page.locator(".swagger-ui .info").wait_for()

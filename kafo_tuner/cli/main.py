@@ -33,7 +33,8 @@ def add_settings_args(p: argparse.ArgumentParser, meshes: Sequence[str], sweep: 
     """How to solve (``SolveSettings``): a --preset, and a flag per field that overrides it."""
     from ..ocp.settings import LINEAR_SOLVERS, PRESETS
 
-    g = p.add_argument_group("how to solve (a preset, and any field changed from it)")
+    g = p.add_argument_group("how to solve (none given: the clinician preset; else a preset and the fields changed "
+                             "from it, or fields alone on the default mesh)")
     g.add_argument("--preset", choices=tuple(PRESETS), default=None,
                    help="preview: coarse mesh, minutes (fails the between-node check); clinician: dense_support_fine, "
                         "half cycle, tolerance 1e-8; study: the clinician's, from several starts")
@@ -72,7 +73,8 @@ _SETTINGS_FLAGS = {"preset": "--preset", "mesh": "--mesh", "symmetric": "--symme
 
 
 def settings_from_args(args: argparse.Namespace):
-    """``SolveSettings`` from the flags given (ValueError naming the flag: exit 2 before anything is solved)."""
+    """``SolveSettings`` from the flags given: the clinician preset when none is given; flags without ``--preset``
+    change the library's defaults (ValueError naming the flag: exit 2 before anything is solved)."""
     from ..ocp.settings import SolveSettings
     from ..ocp.solve import linear_solver_options
 
@@ -80,8 +82,9 @@ def settings_from_args(args: argparse.Namespace):
              "max_iterations": args.max_iter, "derivatives": args.derivatives,
              "skip_unregularised": args.skip_unregularised, "linear_solver": args.linear_solver,
              "restarts": getattr(args, "restarts", None), "collocation": getattr(args, "collocation", None)}
+    given = {k: v for k, v in given.items() if v is not None} or {"preset": "clinician"}  # none given: clinician
     try:
-        settings = SolveSettings(**{k: v for k, v in given.items() if v is not None})
+        settings = SolveSettings(**given)
     except ValidationError as err:
         first = err.errors()[0]
         field = str(first["loc"][0]) if first["loc"] else "preset"

@@ -122,6 +122,13 @@ class SolveSettings(BaseModel):
             out["ipopt_options"] = {k: self.ipopt_options[k] for k in sorted(self.ipopt_options)}
         return out
 
+    @property
+    def is_preview(self) -> bool:
+        """Coarser or looser than the clinician path (its mesh or the one halving it, half cycle, tolerance 1e-8 or
+        tighter): its measures have not passed the mesh study, so it is a preview, not for decisions."""
+        return not (self.mesh in ("dense_support_fine", "dense_support_very_fine") and self.symmetric
+                    and self.tolerance <= 1e-8)
+
     def describe(self) -> str:
         """One line for a log or a page: mesh, cycle, tolerance, starts."""
         parts = [f"{self.mesh} mesh", "half cycle" if self.symmetric else "whole cycle", f"tol {self.tolerance:g}"]
@@ -133,4 +140,4 @@ class SolveSettings(BaseModel):
             parts.append(f"{self.derivatives} derivatives")
         if self.linear_solver != "mumps":
             parts.append(self.linear_solver)
-        return (f"{self.preset}: " if self.preset else "") + ", ".join(parts)
+        return (f"{self.preset}: " if self.preset else "") + ", ".join(parts) + (" (preview)" if self.is_preview else "")

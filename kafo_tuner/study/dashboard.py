@@ -407,6 +407,11 @@ def _settings_table(result: SweepResult) -> str:
     return f"<table>{head}{''.join(rows)}</table>"
 
 
+_PREVIEW_BANNER = ('<p class="preview" style="background:#fff4e5;border-left:4px solid #e8710a;padding:.6em 1em">'
+                   '<b>Preview</b>: solved coarser or looser than the clinician path; its measures have not passed the '
+                   'mesh study. Use it to look, not to decide.</p>')
+
+
 def dashboard_html(result: SweepResult, predictions: Mapping[str, Any], model: Any) -> str:
     """One HTML file with plotly.js inlined: overview, table, recommendation, per-setting figures."""
     from plotly.offline import get_plotlyjs
@@ -430,7 +435,7 @@ tr.recommended{{background:#e6f4ea}}.box{{background:#f5f7fa;border-left:4px sol
 <p>{_esc(subj.sex)}, {subj.mass_kg:g} kg, {subj.height_m:g} m, hip capacity {subj.hip_capacity:g};
 motor limit {result.device.knee_motor_peak_torque_nm:g} N m; pattern {_esc(result.pattern)}; mesh {_esc(result.mesh)};
 {len(result.settings)} settings in {result.wall_time_s:.0f} s.</p>
-<div class="box"><b>Recommended: {_esc(rec.label or 'none')}</b><br>{_esc(rec.reason)}
+{_PREVIEW_BANNER if result.preview else ""}<div class="box"><b>Recommended: {_esc(rec.label or 'none')}</b><br>{_esc(rec.reason)}
 <p class="rule">Rule: {_esc(rec.rule)}</p></div>
 <h2>Settings</h2>{_settings_table(result)}
 <div id="measures"></div><div id="change"></div><div id="motor"></div>

@@ -425,4 +425,4 @@ def sweep(subject: Subject, device: Device | None = None,
                        recommendation=recommend(baseline_result, knee_results, thresholds), version=dict(version),
                        wall_time_s=time.perf_counter() - started, cancelled=cancelled, symmetric=symmetric,
                        tolerance=None if settings.tolerance == DEFAULT_TOLERANCE else settings.tolerance,
-                       solve_settings=settings)
+                       solve_settings=settings, preview=settings.is_preview)

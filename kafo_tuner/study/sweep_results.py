@@ -115,6 +115,7 @@ class SweepResult(BaseModel):
     symmetric: bool = False  # every prediction solved over half the cycle, the other half its mirror image
     tolerance: float | None = None  # IPOPT's tolerance when not the library's (1e-4)
     solve_settings: SolveSettings = Field(default_factory=SolveSettings)  # how every prediction was solved
+    preview: bool = False  # solved coarser or looser than the clinician path (SolveSettings.is_preview): not for decisions
 
     def find(self, label: str | int) -> SettingResult:
         """The baseline ('locked'/'baseline') or a setting by grid index (int or digit string)."""

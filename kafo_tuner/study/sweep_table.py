@@ -21,7 +21,7 @@ CSV_COLUMNS = ("label", "index", *PARAMETERS, "status", "converged", "iterations
                "knee_peak_torque_nm", "knee_torque_limit_nm", "crutch_peak_load_bw", "score_pct", "score_low_pct",
                "score_high_pct", "recommended", "indistinguishable", "bound_limited",
                *(f"{m}_{end}" for m in _INTERVAL_COLUMNS for end in ("low", "high")),
-               "warnings", "prediction_id", "starts")
+               "warnings", "prediction_id", "starts", "accuracy")
 
 
 def csv_rows(result: SweepResult) -> list[dict[str, Any]]:
@@ -50,7 +50,8 @@ def csv_rows(result: SweepResult) -> list[dict[str, Any]]:
                    indistinguishable=s.label in result.recommendation.indistinguishable,
                    bound_limited=" ".join(s.bound_limited) or None,
                    warnings=" | ".join(w.message for w in s.warnings), prediction_id=s.prediction_id,
-                   starts=spread_text(s) if s.starts else None)
+                   starts=spread_text(s) if s.starts else None,
+                   accuracy="preview" if result.preview else "clinician")
         band = result.recommendation.score_intervals.get(s.label)
         if band is not None:
             row.update(score_low_pct=band[0], score_high_pct=band[1])
