@@ -1,0 +1,120 @@
+"""The clinician's sweep, timed from an empty results cache, and whether a preview ranks the settings alike.
+
+For each subject asked for, sweeps k_a (default 20-50 deg) on the given preset (default the clinician path,
+every setting from several starts with ``--restarts``) and prints wall time, solves, IPOPT iterations, seconds per
+iteration, each prediction's stages and the recommendation. With ``--compare PRESET`` it sweeps the same grid on
+that preset as well and prints both rankings of the settings, on scores computed for every converged setting
+(eligible or not, so a check that fails everywhere still leaves an order to compare).
+
+    python benchmarks/clinician_sweep.py                                  # SCI subject, clinician path
+    python benchmarks/clinician_sweep.py --subject healthy:0.6 new --restarts --workers 2
+    python benchmarks/clinician_sweep.py --compare preview --workers 2    # does the preview rank alike?
+
+Subjects: ``sci`` (the study's SCI subject, stored reference), ``healthy[:HIP_CAPACITY]`` (the study's healthy
+subject, stored reference, another hip capacity), ``new`` (80 kg, 1.80 m, male: no stored reference, so its
+reference stage is part of the time). Run it alone on the machine: the figures are wall times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from kafo_tuner import SolveSettings, Subject
+from kafo_tuner.study.decision import COMPONENTS, score_components
+from kafo_tuner.study.results_store import ResultStore
+from kafo_tuner.study.sweep import make_runner, sweep
+
+SUBJECTS = {"sci": Subject(mass_kg=72.0, height_m=1.72, sex="male"),
+            "healthy": Subject(mass_kg=54.0, height_m=1.62, sex="female"),
+            "new": Subject(mass_kg=80.0, height_m=1.80, sex="male")}
+
+
+def subject_of(text: str) -> tuple[str, Subject]:
+    """``name[:hip_capacity]`` as a subject."""
+    name, _, capacity = text.partition(":")
+    if name not in SUBJECTS:
+        raise argparse.ArgumentTypeError(f"unknown subject {name!r}; choose {', '.join(SUBJECTS)}")
+    subject = SUBJECTS[name]
+    return text, subject.model_copy(update={"hip_capacity": float(capacity)}) if capacity else subject
+
+
+def run(subject: Subject, grid: list[float], settings: SolveSettings, workers: int, cache: Path):
+    """One sweep from an empty cache; the result and its wall time."""
+    runner = make_runner(workers)
+    t0 = time.perf_counter()
+
+    def progress(event) -> None:
+        if event.kind == "finished":
+            s = event.setting
+            print(f"  [{time.perf_counter() - t0:6.0f} s] {event.label}: {s.status}, {s.iterations} it",
+                  file=sys.stderr, flush=True)
+
+    try:
+        result = sweep(subject, grid={"k_a": grid}, settings=settings, runner=runner, store=ResultStore(cache),
+                       progress=progress)
+    finally:
+        runner.close()
+    return result, time.perf_counter() - t0
+
+
+def open_scores(result) -> dict[str, float]:
+    """Mean % change against the locked knee over the three scored quantities, for every setting with measures."""
+    base = result.baseline.measures
+    if base is None:
+        return {}
+    return {s.label: sum(score_components(s.measures, base).values()) / len(COMPONENTS)
+            for s in result.settings if s.measures is not None and s.converged}
+
+
+def report(name: str, result, wall: float) -> None:
+    """Wall time, solves, iterations and where they went, and the recommendation."""
+    rows = [result.baseline, *result.settings]
+    # a setting solved from several starts lists every start (the kept one too); otherwise it is its own one solve
+    solves = sum(len(s.starts) or 1 for s in rows)
+    iterations = sum(sum(r.iterations or 0 for r in s.starts) if s.starts else s.iterations or 0 for s in rows)
+    solve_s = sum(sum(r.solve_time_s or 0 for r in s.starts) if s.starts else s.solve_time_s or 0 for s in rows)
+    print(f"\n## {name}: {result.solve_settings.describe()} ({time.strftime('%Y-%m-%d')})")
+    print(f"wall {wall:.0f} s; {solves} solves (a staged prediction counts once), {iterations} IPOPT iterations, "
+          f"{solve_s:.0f} s in IPOPT, {solve_s / max(iterations, 1):.2f} s per iteration")
+    print("| setting | status | iterations | solve s | starts (status, objective) |\n|---|---|---|---|---|")
+    for s in rows:
+        starts = "; ".join(f"{r.start}: {r.status}, {r.objective:.5g}" if r.objective is not None
+                           else f"{r.start}: {r.status}" for r in s.starts) or "-"
+        print(f"| {s.label} | {s.status} | {s.iterations} | {s.solve_time_s or 0:.0f} | {starts} |")
+    rec = result.recommendation
+    print(f"recommendation: {rec.label} — {rec.reason}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subject", type=subject_of, nargs="+", default=[subject_of("sci")], metavar="NAME[:CAPACITY]")
+    ap.add_argument("--ka", type=float, nargs="+", default=[20, 30, 40, 50])
+    ap.add_argument("--preset", default="clinician", choices=("preview", "clinician", "study"))
+    ap.add_argument("--restarts", action="store_true", help="several starts per setting (the study preset has them)")
+    ap.add_argument("--compare", default=None, choices=("preview", "clinician", "study"),
+                    help="also sweep on this preset and compare the rankings")
+    ap.add_argument("--workers", type=int, default=1)
+    a = ap.parse_args(argv)
+    settings = SolveSettings(preset=a.preset, **({"restarts": True} if a.restarts else {}))
+    for name, subject in a.subject:
+        cache = Path(tempfile.mkdtemp(prefix="kafo-clinician-sweep-"))  # empty: every solve (and reference) counted
+        result, wall = run(subject, a.ka, settings, a.workers, cache)
+        report(name, result, wall)
+        if a.compare:
+            other, other_wall = run(subject, a.ka, SolveSettings(preset=a.compare), a.workers, cache)
+            report(f"{name}, {a.compare}", other, other_wall)
+            mine, theirs = open_scores(result), open_scores(other)
+            order = sorted(mine, key=mine.get, reverse=True)
+            their_order = sorted(theirs, key=theirs.get, reverse=True)
+            print(f"\nranking, {a.preset}: {' > '.join(f'{k} ({mine[k]:+.1f} %)' for k in order)}")
+            print(f"ranking, {a.compare}: {' > '.join(f'{k} ({theirs[k]:+.1f} %)' for k in their_order)}")
+            print(f"same order: {order == their_order}; same best: {order[:1] == their_order[:1]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
