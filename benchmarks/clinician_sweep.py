@@ -85,6 +85,22 @@ def report(name: str, result, wall: float) -> None:
         starts = "; ".join(f"{r.start}: {r.status}, {r.objective:.5g}" if r.objective is not None
                            else f"{r.start}: {r.status}" for r in s.starts) or "-"
         print(f"| {s.label} | {s.status} | {s.iterations} | {s.solve_time_s or 0:.0f} | {starts} |")
+    print("\n| setting | stride m | cadence /min | clearance R / L cm | hip ROM R / L deg | score % |\n|---|---|---|---|---|---|")
+    scores = open_scores(result)
+    for s in rows:
+        if s.measures is None:
+            continue
+        m, iv = s.measures.flat(), s.intervals or {}
+
+        def cell(name: str, unit: float, fmt: str) -> str:
+            lo_hi = iv.get(name)
+            text = fmt.format(m[name] * unit)
+            return text + (f" [{fmt.format(lo_hi[0] * unit)}, {fmt.format(lo_hi[1] * unit)}]" if lo_hi else "")
+
+        print(f"| {s.label} | {cell('stride_length_m', 1, '{:.3f}')} | {cell('cadence_steps_per_min', 1, '{:.1f}')} | "
+              f"{cell('foot_clearance_m.right', 100, '{:.2f}')} / {cell('foot_clearance_m.left', 100, '{:.2f}')} | "
+              f"{cell('hip_flexion_rom_deg.right', 1, '{:.1f}')} / {cell('hip_flexion_rom_deg.left', 1, '{:.1f}')} | "
+              f"{'-' if s.label not in scores else f'{scores[s.label]:+.1f}'} |")
     rec = result.recommendation
     print(f"recommendation: {rec.label} — {rec.reason}")
 

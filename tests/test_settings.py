@@ -30,15 +30,16 @@ def test_fields_given_with_a_preset_override_it():
     s = SolveSettings(preset="clinician", tolerance=1e-6, symmetric=False, max_iterations=3000)
     assert (s.tolerance, s.symmetric, s.max_iterations) == (1e-6, False, 3000)
     assert s.mesh == PRESETS["clinician"]["mesh"]  # what was not given is still the preset's
-    assert SolveSettings.named("study", restarts=False).restarts is False
+    assert SolveSettings.named("clinician", restarts=False).restarts is False
 
 
 def test_the_presets_are_what_they_say():
     assert SolveSettings(preset="preview").mesh == "coarse"
     clinician = SolveSettings(preset="clinician")
     assert (clinician.mesh, clinician.symmetric, clinician.tolerance) == ("dense_support_fine", True, 1e-8)
-    study = SolveSettings(preset="study")
-    assert study.restarts and study.but(restarts=False).model_dump(exclude={"preset"}) == \
+    assert clinician.restarts  # several starts per setting by default: intervals from the optima they reach
+    study = SolveSettings(preset="study")  # the same problem from one start, as the published study solved it
+    assert not study.restarts and study.but(restarts=True).model_dump(exclude={"preset"}) == \
         clinician.model_dump(exclude={"preset"})
 
 

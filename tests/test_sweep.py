@@ -416,6 +416,9 @@ def test_the_kept_start_is_the_lowest_usable_objective_and_the_spread_spans_the_
     assert spread["stride_length_m"] == 0.0
     assert measure_spread(records[:1] + records[2:]) is None  # one usable start: no spread to speak of
     assert keep_best([_record("locked", None, False, 0.02, 10.0), _record("reference", 0.01, False, 0.02, 10.0)]) == 0
+    # converged everywhere but no start passes the check: the lowest converged objective, not the first start
+    failing = [r.model_copy(update={"usable": False, "converged": True, "status": "solved"}) for r in records[:2]]
+    assert keep_best(failing) == 1 and keep_best(failing[::-1]) == 0
     records[1].kept = True
     text = spread_text(SettingResult(index=3, label="k_a=30 deg", parameters={"k_a": 30.0}, status="solved",
                                      starts=records, spread=spread))
@@ -442,8 +445,9 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
         kept = next(r for r in result.starts if r.kept)
         if usable:
             assert kept.usable and kept.objective == min(r.objective for r in usable)
-        else:  # the coarse preview fails the check between nodes: no start is usable, keep_best keeps the first
-            assert kept is result.starts[0] and all(r.converged for r in result.starts)
+        else:  # the coarse preview fails the check between nodes: no start is usable, the lowest converged is kept
+            assert all(r.converged for r in result.starts)
+            assert kept.objective == min(r.objective for r in result.starts)
         # the first start is the single-start sweep's own solve: restarting never ends higher than it
         assert result.starts[0].objective == pytest.approx(
             store.load_prediction(single.prediction_id).extra["objective"], rel=1e-12)

@@ -17,6 +17,7 @@ import httpx
 import pytest
 
 from api.testing import running_server
+from kafo_tuner import SolveSettings
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -87,12 +88,11 @@ def test_form_shows_inline_validation(server, page):
     how = body["settings"]
     assert (how["mesh"], how["symmetric"], how["tolerance"], how["restarts"]) == ("dense_support", True, 1e-8, True)
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
-    # the converged choice: that mesh halved, tight, one start each
+    # the clinician choice: that mesh halved, tight, several starts each: the API's clinician preset
     page.select_option("#mesh", "dense_support_fine")
     body = page.evaluate("() => buildRequest().body")
     how = body["settings"]
-    assert (how["mesh"], how["symmetric"], how["tolerance"]) == ("dense_support_fine", True, 1e-8)
-    assert "restarts" not in how
+    assert SolveSettings(**how) == SolveSettings(preset="clinician").but(), how
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
     # a result solved from several starts lists, per setting, the starts and how far their measures lie apart
     page.evaluate("""() => {

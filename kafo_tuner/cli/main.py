@@ -37,7 +37,8 @@ def add_settings_args(p: argparse.ArgumentParser, meshes: Sequence[str], sweep: 
                              "from it, or fields alone on the default mesh)")
     g.add_argument("--preset", choices=tuple(PRESETS), default=None,
                    help="preview: coarse mesh, minutes (fails the between-node check); clinician: dense_support_fine, "
-                        "half cycle, tolerance 1e-8; study: the clinician's, from several starts")
+                        "half cycle, tolerance 1e-8, several starts per setting; study: the clinician's from one start "
+                        "per setting, as the published study solved it")
     g.add_argument("--mesh", choices=tuple(meshes), default=None,
                    help="collocation mesh (default: default; coarse = quick preview; fine = every interval halved; "
                         "dense_support = four times the intervals per multiple support; dense_support_fine = that "

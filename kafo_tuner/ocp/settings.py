@@ -17,10 +17,12 @@ PresetName = Literal["preview", "clinician", "study"]
 PRESETS: dict[str, dict[str, Any]] = {
     # minutes for a sweep: the coarse mesh, whole cycle; its motion between nodes fails the check (docs/mesh.md)
     "preview": {"mesh": "coarse"},
-    # the mesh where halving moved no measure by more than 1 % (formulation 3), half cycle, tight tolerance
-    "clinician": {"mesh": "dense_support_fine", "symmetric": True, "tolerance": 1e-8},
-    # as the clinician's, every prediction solved from several starts: intervals from the optima it finds
-    "study": {"mesh": "dense_support_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
+    # the mesh where halving moved no measure by more than 1 % (formulation 3), half cycle, tight tolerance, every
+    # prediction from several starts: each measure's interval from the optima they reach
+    "clinician": {"mesh": "dense_support_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
+    # the same problem from one start per setting, as the published study solved it: faster, and intervals only
+    # the +-2 % floor
+    "study": {"mesh": "dense_support_fine", "symmetric": True, "tolerance": 1e-8},
 }
 
 
@@ -32,8 +34,8 @@ class SolveSettings(BaseModel):
 
     preset: PresetName | None = Field(None, description=(
         "Start from a named set: 'preview' (coarse mesh, minutes; fails the between-node check), 'clinician' "
-        "(dense_support_fine, half cycle, tolerance 1e-8) or 'study' (the clinician's, from several starts). "
-        "Fields given as well override it."))
+        "(dense_support_fine, half cycle, tolerance 1e-8, several starts per setting) or 'study' (the clinician's "
+        "from one start per setting, as the published study solved it). Fields given as well override it."))
     mesh: str = Field("default", description=(
         "Collocation mesh: 'coarse', 'default', 'fine' (default halved), 'dense_support' (four times the "
         "intervals while both feet and both crutches are down) or 'dense_support_fine' (that halved)."))

@@ -125,10 +125,17 @@ def _start_record(start: str, prediction: Mapping[str, Any] | None, error: str |
                        measures=None if measures is None else ClinicalMeasures.model_validate(measures))
 
 
+def kept_pool(records: list[StartRecord]) -> list[int]:
+    """The starts the kept one is chosen from: the usable ones; where none is (the check fails for every start,
+    as on a mesh too coarse for the formulation), the converged ones, whose objectives still rank the optima."""
+    usable = [i for i, r in enumerate(records) if r.usable and r.objective is not None]
+    return usable or [i for i, r in enumerate(records) if r.converged and r.objective is not None]
+
+
 def keep_best(records: list[StartRecord]) -> int:
-    """Index of the kept start: the lowest objective of the usable ones (the first start if none is)."""
-    ok = [i for i, r in enumerate(records) if r.usable and r.objective is not None]
-    return min(ok, key=lambda i: records[i].objective) if ok else 0
+    """Index of the kept start: the lowest objective of ``kept_pool`` (the first start if it is empty)."""
+    pool = kept_pool(records)
+    return min(pool, key=lambda i: records[i].objective) if pool else 0
 
 
 def measure_spread(records: list[StartRecord]) -> dict[str, float] | None:

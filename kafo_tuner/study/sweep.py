@@ -36,7 +36,7 @@ from .runners import DaskRunner, InlineRunner, PoolRunner, Runner, make_runner, 
 from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from ..model.subject import Device, Subject
 # the grid, results, runners and restarts live in their own modules; their public names are kept here too
-from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best,  # noqa: F401
+from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best, kept_pool,  # noqa: F401
                        measure_spread, needs_second_start, planned_predictions, restart_starts, second_start,
                        spread_text)
 from .sweep_grid import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, PARAMETERS, LegGrid,  # noqa: F401
@@ -155,9 +155,10 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
         records[kept].kept = True
         chosen = pred if kept == 0 else dicts[(label, records[kept].start)]
         intervals = None
-        if records[kept].usable and records[kept].measures is not None:
-            intervals = measure_intervals(records[kept].measures, [(r.objective, r.measures) for r in records
-                                                                   if r.usable], records[kept].objective)
+        pool = kept_pool(records)
+        if kept in pool and records[kept].measures is not None:  # over the optima the kept one was chosen among
+            intervals = measure_intervals(records[kept].measures, [(records[i].objective, records[i].measures)
+                                                                   for i in pool], records[kept].objective)
         chosen = {**chosen, "extra": {**(chosen.get("extra") or {}),
                                       "starts": [r.model_dump(mode="json") for r in records],
                                       "spread": measure_spread(records), "intervals": intervals}}

@@ -97,9 +97,9 @@ function buildRequest() {
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
   const mesh = val("mesh");
   // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8), each
-  // prediction the best of several starts; converged: that mesh halved, one start each (README)
+  // prediction the best of several starts; clinician: that mesh halved, several starts each (the clinician preset)
   const ACCURATE = { dense_support: { symmetric: true, tolerance: 1e-8, restarts: true },
-                     dense_support_fine: { symmetric: true, tolerance: 1e-8 } };
+                     dense_support_fine: { symmetric: true, tolerance: 1e-8, restarts: true } };
   const accurate = ACCURATE[mesh] || {};
   const observed = observedWalk(errors);
   return { body: { subject, device, grid, pattern: val("pattern"), settings: { mesh, ...accurate },
@@ -408,7 +408,7 @@ const MESH_HINTS = {
   coarse: "A quick preview, to look, not to decide.",
   fine: "Every interval halved: closer to the exact answer; four settings take about 13 minutes.",
   dense_support: "Left and right alike, finer while both feet and crutches are down, solved tightly from several starts; four settings take about 20 minutes.",
-  dense_support_fine: "The clinician path: left and right alike, twice as fine as thorough, where a finer mesh changed no measure by more than 1 %; solved tightly from one start; four settings take about 11 minutes, 6 of them for the locked knee.",
+  dense_support_fine: "The clinician path: left and right alike, twice as fine as thorough, where a finer mesh changed no measure by more than 1 %; solved tightly from several starts; four settings take about 14 minutes on 2 cores, 6 of them for the locked knee.",
 };
 
 function showMeshHint() { $("mesh-hint").textContent = MESH_HINTS[$("mesh").value] || ""; }
