@@ -409,7 +409,8 @@ def _settings_table(result: SweepResult) -> str:
 
 _PREVIEW_BANNER = ('<p class="preview" style="background:#fff4e5;border-left:4px solid #e8710a;padding:.6em 1em">'
                    '<b>Preview</b>: solved coarser or looser than the clinician path; its measures have not passed the '
-                   'mesh study. Use it to look, not to decide.</p>')
+                   "mesh study, and on the study's patient the quick preview ranked the settings in the opposite order "
+                   '(docs/validation.md). Use it to look, not to decide.</p>')
 
 
 def dashboard_html(result: SweepResult, predictions: Mapping[str, Any], model: Any) -> str:

@@ -302,7 +302,8 @@ function renderRecommendation(res, job) {
   const title = rec.label === null ? "No recommendation" : rec.label === "locked" ? "Recommended: keep the knee locked"
     : `Recommended setting: ${rec.label}`;
   const preview = res.preview ? `<p id="preview-note" class="preview"><b>Preview</b>: solved coarser or looser than `
-    + "the clinician path; its measures have not passed the mesh study. Use it to look, not to decide.</p>" : "";
+    + "the clinician path; its measures have not passed the mesh study, and on the study's patient the quick preview "
+    + "ranked the settings in the opposite order. Use it to look, not to decide.</p>" : "";
   $("recommendation").innerHTML = `${preview}<h2 id="rec-title">${esc(title)}</h2><p id="rec-reason">${esc(rec.reason)}</p>`
     + `<details><summary>How this was chosen</summary><p class="rule">${esc(rec.rule)}</p></details>`;
 }
@@ -404,8 +405,8 @@ async function loadRecent() {
 }
 
 const MESH_HINTS = {
-  default: "A preview: a sweep of four settings takes about 7 minutes.",
-  coarse: "A quick preview, to look, not to decide.",
+  default: "A preview (about 7 minutes for four settings): to look, not to decide.",
+  coarse: "A quick preview (about 2 minutes): on the study's patient it ranked the settings in the opposite order to the clinician path. To look, not to decide.",
   fine: "Every interval halved: closer to the exact answer; four settings take about 13 minutes.",
   dense_support: "Left and right alike, finer while both feet and crutches are down, solved tightly from several starts; four settings take about 20 minutes.",
   dense_support_fine: "The clinician path: left and right alike, twice as fine as thorough, where a finer mesh changed no measure by more than 1 %; solved tightly from several starts; four settings take about 14 minutes on 2 cores, 6 of them for the locked knee.",
