@@ -311,7 +311,6 @@ def sweep(subject: Subject, device: Device | None = None,
     def launch(plan: PlannedSetting | None) -> None:
         knee = None if plan is None else plan.knee
         key = key_of(knee)
-        label = BASELINE_LABEL if plan is None else plan.label
         best_key = key_of(knee, True) if restarts else None
         stored = store.get_prediction_dict(best_key) if best_key else None
         if stored is not None:  # solved from every start before
