@@ -35,15 +35,6 @@ IPOPT_DEFAULTS = {
 }
 
 
-def tolerance_options(tol: float) -> dict:
-    """IPOPT options that solve to ``tol``: optimality and constraint violation, with the early
-    'acceptable' exit ten times looser (as the defaults are for 1e-4)."""
-    if not 0 < tol < 1:
-        raise ValueError(f"tolerance must lie between 0 and 1, got {tol!r}")
-    return {"ipopt.tol": tol, "ipopt.constr_viol_tol": tol, "ipopt.acceptable_tol": 10 * tol,
-            "ipopt.acceptable_constr_viol_tol": 10 * tol}
-
-
 # IPOPT stops that prove local infeasibility: only Infeasible_Problem_Detected, where IPOPT converged to a
 # stationary point of the constraint violation with the violation above its tolerance. Restoration_Failed
 # means the restoration phase found no acceptable step from where the iterate was (it may be near feasible);
