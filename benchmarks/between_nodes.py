@@ -3,7 +3,7 @@
 Solves the default SCI subject's locked knee (and with ``--ka`` that setting from it) on each mesh named, or reads
 saved predictions (``Prediction.write_json``), and prints ``check_prediction``'s between-node figures relative to
 body weight (forces) and body weight x height (moments, torques), the bound of each (check.BETWEEN_NODE_LIMITS)
-and whether the check passes. "converged" is the clinician path: dense_support_fine, symmetric, tolerance 1e-8.
+and whether the check passes. "converged" is the clinician preset (dense_swing_fine, symmetric, tolerance 1e-8).
 Run: python benchmarks/between_nodes.py [--meshes coarse default converged] [--ka 30] [--save DIR] [--json FILE ...]
 """
 

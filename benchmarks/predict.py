@@ -2,7 +2,7 @@
 
 Prints iterations, wall time and time per iteration (default SCI subject, default mesh), and with
 ``--factorizations`` how many times MUMPS factorised the KKT system.
-Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support|dense_support_fine] [--symmetric]
+Run: python benchmarks/predict.py [--mesh default|coarse|fine|dense_support|dense_support_fine|dense_swing_fine] [--symmetric]
      [--tol 1e-8] [--chain] [--factorizations] [--ipopt NAME=VALUE ...]
 (``--symmetric``: the half-cycle problem, the other half its mirror image; ``--tol``: IPOPT's tolerance
 and constraint-violation tolerance, acceptable levels ten times looser; default the library's 1e-4;

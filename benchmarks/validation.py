@@ -71,7 +71,7 @@ def trends(base: dict, flexed: dict[float, dict]) -> dict[str, bool]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--mesh", default="dense_support_fine")
+    ap.add_argument("--mesh", default="dense_swing_fine")
     ap.add_argument("--tol", type=float, default=1e-8)
     ap.add_argument("--no-symmetric", action="store_true")
     ap.add_argument("--ka", type=float, nargs="+", default=[20, 30, 40, 50])

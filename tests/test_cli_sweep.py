@@ -127,7 +127,7 @@ def test_the_settings_flags_build_the_preset_with_the_overrides():
     args = build_parser().parse_args(["sweep", *SUBJECT, "--preset", "clinician", "--max-iter", "3000",
                                       "--restarts", "--out", "x"])
     settings = settings_from_args(args)
-    assert (settings.mesh, settings.symmetric, settings.tolerance) == ("dense_support_fine", True, 1e-8)
+    assert (settings.mesh, settings.symmetric, settings.tolerance) == ("dense_swing_fine", True, 1e-8)
     assert settings.max_iterations == 3000 and settings.restarts
 
 

@@ -18,7 +18,8 @@ CYCLE_S = 4.3  # about the default SCI subject's reference cycle
                                   PerLegKnee(right=KneeTrajectory(k_a=30), left=None)])
 @pytest.mark.parametrize("coarser, finer", [("default", "fine"), ("fine", "very_fine"),
                                             ("dense_support", "dense_support_fine"),
-                                            ("dense_support_fine", "dense_support_very_fine")])
+                                            ("dense_support_fine", "dense_support_very_fine"),
+                                            ("dense_swing", "dense_swing_fine")])
 def test_each_finer_mesh_halves_every_interval_of_the_one_before(knee, coarser, finer):
     assert coarser_mesh(finer) == coarser and finer_mesh(coarser) == finer
     default, fine = build_mesh(PATTERN, CYCLE_S, knee, coarser), build_mesh(PATTERN, CYCLE_S, knee, finer)
@@ -83,3 +84,16 @@ def test_dense_support_mesh_is_default_with_four_times_the_multiple_support_inte
         assert [f * s.n for f, s in zip(factor, default.segments)] == [s.n for s in dense.segments]
         assert sum(f == 4 for f in factor) == 4
         assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in dense.segments]
+
+
+def test_dense_swing_mesh_gives_leg_swings_and_crutch_swings_their_own_intervals():
+    """A third size in ``MESH_SIZES`` is the leg swings' (knee cycle and rest together); crutch swings keep the
+    first, multiple supports the second, and a two-size mesh gives both swings the first."""
+    crutch, support, leg = mesh_module.mesh_sizes("dense_swing")
+    assert mesh_module.mesh_sizes("dense_support") == (10, 8, 10)
+    for knee in (None, KneeTrajectory(k_a=30)):
+        per_phase: dict[int, int] = {}
+        for seg in build_mesh(PATTERN, CYCLE_S, knee, "dense_swing").segments:
+            per_phase[seg.phase] = per_phase.get(seg.phase, 0) + seg.n
+        for i, ph in enumerate(PATTERN.phases):
+            assert per_phase[i] == (support if not ph.swing else leg if ph.knee else crutch), ph.name

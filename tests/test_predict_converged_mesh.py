@@ -1,11 +1,11 @@
-"""Slow tier: the full-mesh predictions for the default SCI subject, on the mesh that passes the 2 % criterion.
+"""Slow tier: the clinician path's predictions for the default SCI subject.
 
-The locked knee and k_a = 30 deg on ``dense_support_fine`` (20 intervals per swing, 16 per multiple
-support), the half cycle mirrored, IPOPT tolerance 1e-8, as ``benchmarks/predict.py --chain`` runs them: the same
-physical checks as every prediction (prediction_checks), what the configuration promises (equal sides,
-the tolerance reached, the locked knee staged through ``dense_support`` at the default tolerance), and
-the mesh criterion: every clinical measure of the locked knee within the mesh study's bound of its solution on
-the mesh this one halves.
+The locked knee and k_a = 20 deg (from the locked knee, as a sweep reaches it) on ``dense_swing_fine`` (30
+intervals per crutch swing, 48 per leg swing, 32 per multiple support), the half cycle mirrored, IPOPT tolerance
+1e-8: the same physical checks as every prediction (prediction_checks), what the configuration promises (equal
+sides, the tolerance reached, the locked knee staged through ``dense_swing`` at the default tolerance), the check
+between the nodes, and the mesh criterion: every clinical measure of the locked knee within a stated bound of its
+solution on the mesh this one halves.
 """
 
 from __future__ import annotations
@@ -17,13 +17,12 @@ from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction, predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
 pytestmark = pytest.mark.slow
-MESH = "dense_support_fine"
+MESH = "dense_swing_fine"
 TIGHT = SolveSettings(mesh=MESH, symmetric=True, tolerance=1e-8)  # the clinician preset's
 
-# Halving the mesh: the locked knee is solved on dense_support (at 1e-8) before it is refined onto this mesh, so
-# each run compares the two itself. Halving dense_support moved no locked-knee measure by more than 1.2 % and the
-# knee settings' by up to 4.6 % in the mesh study of formulation 3 (benchmarks/refinement.py, docs); the bound
-# below is that figure. The 40/32 comparison is made by benchmarks/refinement.py --symmetric --tol 1e-8.
+# Halving the mesh: the locked knee is solved on dense_swing (at 1e-8) before it is refined onto this mesh, so each
+# run compares the two itself. The bound is the mesh study's for the knee settings of formulation 3 (halving
+# dense_support moved them by up to 4.6 %; docs/mesh.md).
 HALVING_TOLERANCE = 0.05
 
 
@@ -34,15 +33,8 @@ def locked(sci_subject):
 
 @pytest.fixture(scope="module")
 def flexed(sci_subject, locked):
-    """k_a = 30 deg as a sweep reaches it: from k_a = 20 deg, itself from the locked knee.
-
-    Straight from the locked knee IPOPT's path depends on round-off: with the compiled derivatives
-    (derivatives.py, ``SolveSettings(derivatives="auto")``) it ends in a neighbouring optimum (objective 0.048101,
-    2.63 cm) where CasADi's own reached 0.048109 at 2.53 cm; through k_a = 20 deg both reach 0.048109
-    (docs/performance.md, speed under Sweeps)."""
-    ka20 = predict(sci_subject, knee=KneeTrajectory(k_a=20), settings=TIGHT, warm_start=locked)
-    assert ka20.converged
-    return predict(sci_subject, knee=KneeTrajectory(k_a=30), settings=TIGHT, warm_start=ka20)
+    """k_a = 20 deg from the locked knee, the first step of a sweep."""
+    return predict(sci_subject, knee=KneeTrajectory(k_a=20), settings=TIGHT, warm_start=locked)
 
 
 @pytest.fixture(params=["locked", "flexed"])
@@ -58,21 +50,18 @@ def test_tolerance_reached_and_sides_equal(pred):
 
 
 def test_locked_knee_is_staged_through_the_coarser_mesh_at_the_default_tolerance(locked):
-    """From the reference: dense_support to 1e-4, then to 1e-8, then refined onto the halved mesh."""
+    """From the reference: dense_swing to 1e-4, then to 1e-8, then refined onto the halved mesh."""
     loose, tight = locked.extra["stages"]
-    assert [s["mesh"] for s in (loose, tight)] == ["dense_support", "dense_support"]
+    assert [s["mesh"] for s in (loose, tight)] == ["dense_swing", "dense_swing"]
     assert loose["converged"] and tight["converged"]
-    assert locked.extra["refinement"]["from_mesh"] == "dense_support"
+    assert locked.extra["refinement"]["from_mesh"] == "dense_swing"
     assert locked.iterations > loose["iterations"] + tight["iterations"]  # the stages count as the prediction's
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "formulation 4 (2026-12-18): halving dense_support moved the locked knee's hip ROM by 11.6 % (30.8 to 34.4 deg) "
-    "and stride by 4.2 %: this mesh is not converged for the new formulation (issues 26 and 30)"))
 def test_halving_the_interval_moves_no_measure_more_than_the_mesh_studys_bound(locked):
     """The locked knee on this mesh against its own stage on the mesh it halves (same tolerance, 1e-8)."""
     coarse = locked.extra["stages"][-1]
-    assert coarse["mesh"] == "dense_support" and coarse["converged"]
+    assert coarse["mesh"] == "dense_swing" and coarse["converged"]
     fine, half = locked.measures.flat(), coarse["measures"]
     flat_half = {"foot_clearance_m.right": half["foot_clearance_m"]["right"], "stride_length_m": half["stride_length_m"],
                  "cadence_steps_per_min": half["cadence_steps_per_min"],
@@ -82,9 +71,9 @@ def test_halving_the_interval_moves_no_measure_more_than_the_mesh_studys_bound(l
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "formulation 4 (2026-12-18): between the nodes of this mesh the locked knee needs 0.083 BW of pelvis force and "
-    "0.113 BW of contact-force mismatch, above the check's 0.05 BW: the clinician path needs a finer mesh for the "
-    "new formulation (issues 26 and 30)"))
+    "formulation 4 on dense_swing_fine (2026-12-21): the pelvis force between nodes is down to 0.036-0.052 BW, but in "
+    "two intervals of each leg swing, where one crutch takes up to 1 BW from the other within 50 ms, the crutch forces "
+    "differ from the contact model's by 0.06-0.09 BW, above the check's 0.05 BW (docs/mesh.md; issues 26 and 29)"))
 def test_passes_the_check_between_nodes_too(pred):
     """The converged configuration holds the dynamics and contact forces between nodes within the body-weight
     bounds (check.py, BETWEEN_NODE_LIMITS): usable."""

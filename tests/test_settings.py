@@ -36,7 +36,7 @@ def test_fields_given_with_a_preset_override_it():
 def test_the_presets_are_what_they_say():
     assert SolveSettings(preset="preview").mesh == "coarse"
     clinician = SolveSettings(preset="clinician")
-    assert (clinician.mesh, clinician.symmetric, clinician.tolerance) == ("dense_support_fine", True, 1e-8)
+    assert (clinician.mesh, clinician.symmetric, clinician.tolerance) == ("dense_swing_fine", True, 1e-8)
     assert clinician.restarts  # several starts per setting by default: intervals from the optima they reach
     study = SolveSettings(preset="study")  # the same problem from one start, as the published study solved it
     assert not study.restarts and study.but(restarts=True).model_dump(exclude={"preset"}) == \
@@ -151,7 +151,8 @@ def test_further_ipopt_options_are_passed_on_and_win():
     (SolveSettings(preset="preview"), True), (SolveSettings(), True),
     (SolveSettings(preset="clinician", tolerance=1e-6), True),      # looser than the mesh study's tolerance
     (SolveSettings(preset="clinician", symmetric=False), True),     # the whole cycle was not in the mesh study
-    (SolveSettings(preset="clinician", mesh="dense_support"), True)])  # the coarser of the two study meshes
+    (SolveSettings(preset="clinician", mesh="dense_support"), True),  # the coarser of the two study meshes
+    (SolveSettings(preset="clinician", mesh="dense_support_fine"), True)])  # formulation 3's: fails between nodes
 def test_only_the_clinician_path_or_finer_is_not_a_preview(settings, preview):
     assert settings.is_preview is preview
     assert settings.describe().endswith("(preview)") is preview

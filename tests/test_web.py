@@ -279,7 +279,7 @@ def test_drop_downs_fit_their_text_and_the_page_works_offline(token_server, page
             const room = el.clientWidth - parseFloat(cs.paddingLeft) - parseFloat(cs.paddingRight) - 16;
             return [...el.options].map(o => [o.text, ctx.measureText(o.text).width <= room]); }""", sel)
         assert all(ok for _, ok in fits), (sel, fits)
-    assert page.input_value("#mesh") == "dense_support_fine"  # the clinician path unless the user asks otherwise
+    assert page.input_value("#mesh") == "dense_swing_fine"  # the clinician path unless the user asks otherwise
     assert page.locator("#mesh-hint").inner_text().startswith("The clinician path")
     assert httpx.get(f"{token_server.url}/favicon.ico").status_code == 200
     page.goto(f"{token_server.url}/docs")

@@ -36,13 +36,14 @@ def add_settings_args(p: argparse.ArgumentParser, meshes: Sequence[str], sweep: 
     g = p.add_argument_group("how to solve (none given: the clinician preset; else a preset and the fields changed "
                              "from it, or fields alone on the default mesh)")
     g.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                   help="preview: coarse mesh, minutes (fails the between-node check); clinician: dense_support_fine, "
+                   help="preview: coarse mesh, minutes (fails the between-node check); clinician: dense_swing_fine, "
                         "half cycle, tolerance 1e-8, several starts per setting; study: the clinician's from one start "
                         "per setting, as the published study solved it")
     g.add_argument("--mesh", choices=tuple(meshes), default=None,
                    help="collocation mesh (default: default; coarse = quick preview; fine = every interval halved; "
                         "dense_support = four times the intervals per multiple support; dense_support_fine = that "
-                        "halved, where halving again moved no measure by more than 1 %%)")
+                        "halved; dense_swing = more intervals in the leg swings and after each strike; "
+                        "dense_swing_fine = that halved, the clinician's)")
     g.add_argument("--symmetric", action="store_const", const=True, default=None,
                    help="solve half the cycle; the other half is its mirror image (left and right measures equal)")
     g.add_argument("--tol", type=float, default=None, metavar="TOL",

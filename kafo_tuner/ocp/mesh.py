@@ -54,17 +54,27 @@ class Mesh:
         return np.array(t)
 
 
-# intervals per swing, per multiple support; "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min)
+# intervals per swing, per multiple support (and per leg swing, where a third number is given; else the swings
+# share the first); "very_fine" is for mesh studies (a k_a = 30 deg solve takes ~10 min).
 # "dense_support" (and its halvings): the default mesh's swings with four times its intervals per multiple
 # support (both feet and both crutches down), where the default mesh's stride, cadence and hip ROM move most
-# on halving; symmetric and solved to 1e-8, halving "dense_support_fine" moved no measure by more than 1 %, halving
-# "dense_support" moved the knee settings' by up to 4.6 % (docs/mesh.md)
+# on halving (formulation 3; docs/mesh.md).
+# "dense_swing_fine", the clinician mesh of formulation 4: between the nodes of dense_support_fine its gait needs
+# up to 0.14 BW of pelvis force, in the long leg swings (54 ms intervals) and after each strike; these sizes keep
+# every interval's between-node errors inside the check's bounds (check.BETWEEN_NODE_LIMITS; docs/mesh.md).
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 8), "dense_support_fine": (20, 16),
-              "dense_support_very_fine": (40, 32)}
+              "dense_support_very_fine": (40, 32), "dense_swing": (15, 16, 24), "dense_swing_fine": (30, 32, 48)}
 # this mesh is that mesh with every interval cut in two
 _HALVED = {"fine": "default", "very_fine": "fine", "dense_support_fine": "dense_support",
-           "dense_support_very_fine": "dense_support_fine"}
+           "dense_support_very_fine": "dense_support_fine", "dense_swing_fine": "dense_swing"}
+
+
+def mesh_sizes(mesh: str) -> tuple[int, int, int]:
+    """Intervals per crutch swing, per multiple support and per leg swing of a named mesh (a two-number entry of
+    ``MESH_SIZES`` gives every swing the same)."""
+    sizes = MESH_SIZES[mesh]
+    return (sizes[0], sizes[1], sizes[2] if len(sizes) > 2 else sizes[0])
 
 
 def add_study_mesh(n_swing: int, n_support: int) -> tuple[str, str]:
@@ -116,13 +126,13 @@ def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting,
     if mesh in _HALVED:
         coarser = build_mesh(pattern, cycle_s, knee, _HALVED[mesh], duration_tolerance)
         return Mesh(tuple(replace(seg, n=2 * seg.n) for seg in coarser.segments))
-    n_swing, n_support = MESH_SIZES[mesh]
+    n_swing, n_support, n_leg = mesh_sizes(mesh)
     segments = []
     lo, hi = 1.0 - duration_tolerance, 1.0 + duration_tolerance
     for i, ph in enumerate(pattern.phases):
         stance = {c: pattern.stance(ph, c) for c in CONTACTS}
         d_ref = ph.fraction * cycle_s
-        n = n_swing if ph.swing else n_support
+        n = (n_swing if ph.knee is None else n_leg) if ph.swing else n_support
         if ph.knee is None:
             segments.append(MeshSegment(i, ph.name, n, stance, None, d_ref, (lo * d_ref, hi * d_ref)))
             continue

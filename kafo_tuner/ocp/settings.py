@@ -17,12 +17,12 @@ PresetName = Literal["preview", "clinician", "study"]
 PRESETS: dict[str, dict[str, Any]] = {
     # minutes for a sweep: the coarse mesh, whole cycle; its motion between nodes fails the check (docs/mesh.md)
     "preview": {"mesh": "coarse"},
-    # the mesh where halving moved no measure by more than 1 % (formulation 3), half cycle, tight tolerance, every
-    # prediction from several starts: each measure's interval from the optima they reach
-    "clinician": {"mesh": "dense_support_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
+    # the mesh whose motion holds the check between its nodes too (formulation 4; docs/mesh.md), half cycle, tight
+    # tolerance, every prediction from several starts: each measure's interval from the optima they reach
+    "clinician": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
     # the same problem from one start per setting, as the published study solved it: faster, and intervals only
     # the +-2 % floor
-    "study": {"mesh": "dense_support_fine", "symmetric": True, "tolerance": 1e-8},
+    "study": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8},
 }
 
 
@@ -34,11 +34,12 @@ class SolveSettings(BaseModel):
 
     preset: PresetName | None = Field(None, description=(
         "Start from a named set: 'preview' (coarse mesh, minutes; fails the between-node check), 'clinician' "
-        "(dense_support_fine, half cycle, tolerance 1e-8, several starts per setting) or 'study' (the clinician's "
+        "(dense_swing_fine, half cycle, tolerance 1e-8, several starts per setting) or 'study' (the clinician's "
         "from one start per setting, as the published study solved it). Fields given as well override it."))
     mesh: str = Field("default", description=(
         "Collocation mesh: 'coarse', 'default', 'fine' (default halved), 'dense_support' (four times the "
-        "intervals while both feet and both crutches are down) or 'dense_support_fine' (that halved)."))
+        "intervals while both feet and both crutches are down), 'dense_support_fine' (that halved), 'dense_swing' "
+        "(more intervals in the leg swings and after each strike) or 'dense_swing_fine' (that halved: the clinician's)."))
     collocation: Literal["trapezoidal", "hermite_simpson", "constant_rates"] = Field(
         "trapezoidal", description="Collocation scheme (predictions only; a sweep solves trapezoidal).")
     symmetric: bool = Field(False, description=(
@@ -126,9 +127,9 @@ class SolveSettings(BaseModel):
 
     @property
     def is_preview(self) -> bool:
-        """Coarser or looser than the clinician path (its mesh or the one halving it, half cycle, tolerance 1e-8 or
-        tighter): its measures have not passed the mesh study, so it is a preview, not for decisions."""
-        return not (self.mesh in ("dense_support_fine", "dense_support_very_fine") and self.symmetric
+        """Coarser or looser than the clinician path (its mesh or 40/32, half cycle, tolerance 1e-8 or tighter): its
+        motion has not been shown to hold between the nodes, so it is a preview, not for decisions."""
+        return not (self.mesh in ("dense_swing_fine", "dense_support_very_fine") and self.symmetric
                     and self.tolerance <= 1e-8)
 
     def describe(self) -> str:

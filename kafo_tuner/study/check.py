@@ -32,11 +32,13 @@ CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mis
 # of the dynamics on the collocated curves (a force or moment the motion needs that no one applies, or a ground
 # reaction the contact model does not produce there). Bounds relative to body weight BW (forces, N / N) and to
 # BW x height (moments and torques, N m / N m), so they mean the same for every subject. Chosen by measurement
-# (SCI subject, 72 kg, 1.72 m; python benchmarks/between_nodes.py): the converged configuration
+# (SCI subject, 72 kg, 1.72 m; python benchmarks/between_nodes.py): formulation 3's converged configuration
 # (dense_support_fine, symmetric, tolerance 1e-8: the mesh whose measures move < 2 % on halving) needs at most
 # pelvis force 0.007 / 0.022 BW, contact-force mismatch 0.026 / 0.021 BW, pelvis moment 0.0014 / 0.0062 BW h,
 # joint-torque mismatch 0.0009 / 0.0066 BW h, foot-moment mismatch 0.0018 / 0.0019 BW h (locked knee / k_a 30
 # deg); the coarse preview 0.59 / 0.69 BW, 1.9 / 8.1 BW, 0.060 / 0.081, 0.034 / 0.051, 0.032 / 0.045 BW h.
+# Formulation 4 (2026-12-21) walks with longer leg swings: on dense_support_fine it needs 0.08-0.14 BW of pelvis force
+# and 0.10-0.16 BW of contact mismatch, and the clinician mesh became dense_swing_fine, which holds both (docs/mesh.md).
 # The bounds sit 2-3 times above the converged figures (room for larger flexion, whose knee acceleration jumps
 # at the end of the knee cycle) and below the coarse ones (forces 12-160 times, moments and torques 1.7-4):
 #   - forces 0.05 BW (38 N for the SCI subject with devices, 759 N): no more than 5 % of the weight unaccounted for at any time;

@@ -97,9 +97,11 @@ function buildRequest() {
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
   const mesh = val("mesh");
   // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8), each
-  // prediction the best of several starts; clinician: that mesh halved, several starts each (the clinician preset)
+  // prediction the best of several starts; dense_support_fine: that mesh halved; clinician: the mesh whose motion
+  // holds the check between nodes too (more intervals in the leg swings and after strikes), several starts each
   const ACCURATE = { dense_support: { symmetric: true, tolerance: 1e-8, restarts: true },
-                     dense_support_fine: { symmetric: true, tolerance: 1e-8, restarts: true } };
+                     dense_support_fine: { symmetric: true, tolerance: 1e-8, restarts: true },
+                     dense_swing_fine: { symmetric: true, tolerance: 1e-8, restarts: true } };
   const accurate = ACCURATE[mesh] || {};
   const observed = observedWalk(errors);
   return { body: { subject, device, grid, pattern: val("pattern"), settings: { mesh, ...accurate },
@@ -409,7 +411,8 @@ const MESH_HINTS = {
   coarse: "A quick preview (about 2 minutes): on the study's patient it ranked the settings in the opposite order to the clinician path. To look, not to decide.",
   fine: "Every interval halved: closer to the exact answer; four settings take about 13 minutes.",
   dense_support: "Left and right alike, finer while both feet and crutches are down, solved tightly from several starts; four settings take about 20 minutes.",
-  dense_support_fine: "The clinician path: left and right alike, twice as fine as thorough, where a finer mesh changed no measure by more than 1 %; solved tightly from several starts; four settings take about 14 minutes on 2 cores, 6 of them for the locked knee.",
+  dense_support_fine: "Left and right alike, twice as fine as thorough, solved tightly from several starts; its motion fails the check between the nodes, so it is a preview.",
+  dense_swing_fine: "The clinician path: left and right alike, with more intervals in the leg swings and after each strike, so that the motion holds the check between the nodes too; solved tightly from several starts."
 };
 
 function showMeshHint() { $("mesh-hint").textContent = MESH_HINTS[$("mesh").value] || ""; }
