@@ -89,9 +89,9 @@ BAD = [
      ["grid"], f"at most {MAX_SETTINGS}"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "pattern": "moonwalk"}, ["pattern"], "unknown crutch pattern"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "ultra"}}, ["settings", "mesh"],
-     "'dense_swing' or 'dense_swing_fine'"),
+     "'dense_support_fine' or 'dense_swing_fine'"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"mesh": "dense_support_very_fine"}}, ["settings", "mesh"],
-     "'dense_swing' or 'dense_swing_fine'"),  # the library's 40/32: an hour a setting, not offered
+     "'dense_support_fine' or 'dense_swing_fine'"),  # the library's 40/32: an hour a setting, not offered
     ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"tolerance": 0}}, ["settings", "tolerance"], "greater than 0"),
     ({"subject": SCI, "grid": {"k_a": [30]}, "settings": {"tolerance": 0.5}}, ["settings", "tolerance"],
      "less than or equal to 0.01"),

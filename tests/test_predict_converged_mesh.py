@@ -16,7 +16,7 @@ from corruptions import between_node_jolt, dropped_contact, perturbed_q, shifted
 from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction, predict
 from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on this module's ``pred``)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.clinician]
 MESH = "dense_swing_fine"
 TIGHT = SolveSettings(mesh=MESH, symmetric=True, tolerance=1e-8)  # the clinician preset's
 

@@ -88,8 +88,8 @@ def test_form_shows_inline_validation(server, page):
     how = body["settings"]
     assert (how["mesh"], how["symmetric"], how["tolerance"], how["restarts"]) == ("dense_support", True, 1e-8, True)
     assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
-    # the clinician choice: that mesh halved, tight, several starts each: the API's clinician preset
-    page.select_option("#mesh", "dense_support_fine")
+    # the clinician choice: tight, several starts each, on the clinician mesh: the API's clinician preset
+    page.select_option("#mesh", "dense_swing_fine")
     body = page.evaluate("() => buildRequest().body")
     how = body["settings"]
     assert SolveSettings(**how) == SolveSettings(preset="clinician").but(), how

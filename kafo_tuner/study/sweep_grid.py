@@ -21,9 +21,9 @@ _UNITS = {"k_a": "deg", "k_s": "", "k_w": "", "t_c": "s"}
 DEFAULT_PATTERN = "four_point_alternating"
 # meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting);
 # dense_support = four times the intervals per multiple support (the mesh study's, with symmetric and tolerance 1e-8)
-# dense_support_fine = dense_support halved; dense_swing(_fine) = more intervals in the leg swings and after each
-# strike, the clinician's: its motion holds the check between the nodes too (docs/mesh.md)
-MESHES = ("default", "coarse", "fine", "dense_support", "dense_support_fine", "dense_swing", "dense_swing_fine")
+# dense_support_fine = dense_support halved; dense_swing_fine = more intervals in the leg swings and after each
+# strike, the clinician's, mesh-converged for formulation 4 (docs/mesh.md); its first stage dense_swing is not offered
+MESHES = ("default", "coarse", "fine", "dense_support", "dense_support_fine", "dense_swing_fine")
 
 class LegGrid(BaseModel):
     """Values to try per knee-trajectory parameter; omitted parameters keep their default value."""
