@@ -60,8 +60,9 @@ class Mesh:
 # support (both feet and both crutches down), where the default mesh's stride, cadence and hip ROM move most
 # on halving (formulation 3; docs/mesh.md).
 # "dense_swing_fine", the clinician mesh of formulation 4: between the nodes of dense_support_fine its gait needs
-# up to 0.14 BW of pelvis force, in the long leg swings (54 ms intervals) and after each strike; these sizes keep
-# every interval's between-node errors inside the check's bounds (check.BETWEEN_NODE_LIMITS; docs/mesh.md).
+# up to 0.14 BW of pelvis force, in the long leg swings (54 ms intervals) and after each strike, and halving moved
+# hip ROM by 11.6 %; on these sizes halving moves every measure under 2 % and the pelvis force stays within the
+# check's bound (check.BETWEEN_NODE_LIMITS), the crutch forces not yet everywhere (docs/mesh.md).
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 8), "dense_support_fine": (20, 16),
               "dense_support_very_fine": (40, 32), "dense_swing": (15, 16, 24), "dense_swing_fine": (30, 32, 48)}

@@ -17,7 +17,7 @@ PresetName = Literal["preview", "clinician", "study"]
 PRESETS: dict[str, dict[str, Any]] = {
     # minutes for a sweep: the coarse mesh, whole cycle; its motion between nodes fails the check (docs/mesh.md)
     "preview": {"mesh": "coarse"},
-    # the mesh whose motion holds the check between its nodes too (formulation 4; docs/mesh.md), half cycle, tight
+    # the mesh where halving moves no measure by more than 2 % (formulation 4; docs/mesh.md), half cycle, tight
     # tolerance, every prediction from several starts: each measure's interval from the optima they reach
     "clinician": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
     # the same problem from one start per setting, as the published study solved it: faster, and intervals only
@@ -128,7 +128,7 @@ class SolveSettings(BaseModel):
     @property
     def is_preview(self) -> bool:
         """Coarser or looser than the clinician path (its mesh or 40/32, half cycle, tolerance 1e-8 or tighter): its
-        motion has not been shown to hold between the nodes, so it is a preview, not for decisions."""
+        measures have not passed the mesh study, so it is a preview, not for decisions."""
         return not (self.mesh in ("dense_swing_fine", "dense_support_very_fine") and self.symmetric
                     and self.tolerance <= 1e-8)
 

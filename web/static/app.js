@@ -97,8 +97,8 @@ function buildRequest() {
   if (!errors.k_a && n > (state.maxSettings || 48)) errors.grid = `That is ${n} settings; at most ${state.maxSettings || 48} can be tried at once.`;
   const mesh = val("mesh");
   // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8), each
-  // prediction the best of several starts; dense_support_fine: that mesh halved; clinician: the mesh whose motion
-  // holds the check between nodes too (more intervals in the leg swings and after strikes), several starts each
+  // prediction the best of several starts; dense_support_fine: that mesh halved; clinician: the mesh-converged one
+  // (more intervals in the leg swings and after strikes), several starts each
   const ACCURATE = { dense_support: { symmetric: true, tolerance: 1e-8, restarts: true },
                      dense_support_fine: { symmetric: true, tolerance: 1e-8, restarts: true },
                      dense_swing_fine: { symmetric: true, tolerance: 1e-8, restarts: true } };
@@ -412,7 +412,7 @@ const MESH_HINTS = {
   fine: "Every interval halved: closer to the exact answer; four settings take about 13 minutes.",
   dense_support: "Left and right alike, finer while both feet and crutches are down, solved tightly from several starts; four settings take about 20 minutes.",
   dense_support_fine: "Left and right alike, twice as fine as thorough, solved tightly from several starts; its motion fails the check between the nodes, so it is a preview.",
-  dense_swing_fine: "The clinician path: left and right alike, with more intervals in the leg swings and after each strike, so that the motion holds the check between the nodes too; solved tightly from several starts."
+  dense_swing_fine: "The clinician path: left and right alike, with more intervals in the leg swings and after each strike, where a finer mesh changed no measure by more than 2 %; solved tightly from several starts; four settings take about 30 minutes on 2 cores."
 };
 
 function showMeshHint() { $("mesh-hint").textContent = MESH_HINTS[$("mesh").value] || ""; }
