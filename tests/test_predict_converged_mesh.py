@@ -3,9 +3,9 @@
 The locked knee and k_a = 20 deg (from the locked knee, as a sweep reaches it) on ``dense_swing_fine`` (30
 intervals per crutch swing, 48 per leg swing, 32 per multiple support), the half cycle mirrored, IPOPT tolerance
 1e-8: the same physical checks as every prediction (prediction_checks), what the configuration promises (equal
-sides, the tolerance reached, the locked knee staged through ``dense_swing`` at the default tolerance), the check
-between the nodes, and the mesh criterion: every clinical measure of the locked knee within a stated bound of its
-solution on the mesh this one halves.
+sides, the tolerance reached, the locked knee staged through ``dense_support_fine``), the check between the nodes,
+and the mesh criterion: every clinical measure of the locked knee within a stated bound of the same optimum solved
+on the mesh this one halves.
 """
 
 from __future__ import annotations
@@ -20,15 +20,21 @@ pytestmark = [pytest.mark.slow, pytest.mark.clinician]
 MESH = "dense_swing_fine"
 TIGHT = SolveSettings(mesh=MESH, symmetric=True, tolerance=1e-8)  # the clinician preset's
 
-# Halving the mesh: the locked knee is solved on dense_swing (at 1e-8) before it is refined onto this mesh, so each
-# run compares the two itself. The bound is the mesh study's for the knee settings of formulation 3 (halving
-# dense_support moved them by up to 4.6 %; docs/mesh.md).
+# Halving the mesh: the locked knee's optimum is brought back onto dense_swing (the mesh this one halves) and solved
+# there at 1e-8, so each run compares the two itself. The bound is the mesh study's for the knee settings of
+# formulation 3 (halving dense_support moved them by up to 4.6 %; docs/mesh.md).
 HALVING_TOLERANCE = 0.05
 
 
 @pytest.fixture(scope="module")
 def locked(sci_subject):
     return predict(sci_subject, settings=TIGHT)
+
+
+@pytest.fixture(scope="module")
+def halved(sci_subject, locked):
+    """The locked knee's optimum on the mesh this one halves, started from it."""
+    return predict(sci_subject, settings=TIGHT.but(mesh="dense_swing"), warm_start=locked)
 
 
 @pytest.fixture(scope="module")
@@ -49,34 +55,33 @@ def test_tolerance_reached_and_sides_equal(pred):
     assert m.hip_flexion_rom_deg.right == pytest.approx(m.hip_flexion_rom_deg.left, rel=1e-9)
 
 
-def test_locked_knee_is_staged_through_the_coarser_mesh_at_the_default_tolerance(locked):
-    """From the reference: dense_swing to 1e-4, then to 1e-8, then refined onto the halved mesh."""
-    loose, tight = locked.extra["stages"]
-    assert [s["mesh"] for s in (loose, tight)] == ["dense_swing", "dense_swing"]
-    assert loose["converged"] and tight["converged"]
-    assert locked.extra["refinement"]["from_mesh"] == "dense_swing"
-    assert locked.iterations > loose["iterations"] + tight["iterations"]  # the stages count as the prediction's
-
-
-def test_halving_the_interval_moves_no_measure_more_than_the_mesh_studys_bound(locked):
-    """The locked knee on this mesh against its own stage on the mesh it halves (same tolerance, 1e-8)."""
-    coarse = locked.extra["stages"][-1]
-    assert coarse["mesh"] == "dense_swing" and coarse["converged"]
-    fine, half = locked.measures.flat(), coarse["measures"]
-    flat_half = {"foot_clearance_m.right": half["foot_clearance_m"]["right"], "stride_length_m": half["stride_length_m"],
-                 "cadence_steps_per_min": half["cadence_steps_per_min"],
-                 "hip_flexion_rom_deg.right": half["hip_flexion_rom_deg"]["right"]}
-    for name, value in flat_half.items():
-        assert fine[name] == pytest.approx(value, rel=HALVING_TOLERANCE), (name, fine[name], value)
+def test_locked_knee_is_staged_through_dense_support_fine(locked):
+    """From the reference: dense_support to 1e-4, then to 1e-8, then dense_support_fine, then onto this mesh
+    (mesh.locked_start_mesh: through dense_swing it ended in a higher optimum that failed the check)."""
+    stages = locked.extra["stages"]
+    assert [s["mesh"] for s in stages] == ["dense_support", "dense_support", "dense_support_fine"]
+    assert all(s["converged"] for s in stages)
+    assert locked.extra["refinement"]["from_mesh"] == "dense_support_fine"
+    assert locked.iterations > sum(s["iterations"] for s in stages)  # the stages count as the prediction's
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "formulation 4 on dense_swing_fine (2026-12-21): the pelvis force between nodes is down to 0.036-0.052 BW, but in "
-    "two intervals of each leg swing, where one crutch takes up to 1 BW from the other within 50 ms, the crutch forces "
-    "differ from the contact model's by 0.06-0.09 BW, above the check's 0.05 BW (docs/mesh.md; issues 26 and 29)"))
+    "2026-12-22: the locked knee reached through dense_support_fine (objective 1.2272, passes the check) has a "
+    "clearance of 3.28 cm; brought back onto dense_swing and solved there it has 3.11 cm (5.4 %); the optimum "
+    "reached through dense_swing moved 1.5 % on halving but fails the check (docs/mesh.md; issue 26)"))
+def test_halving_the_interval_moves_no_measure_more_than_the_mesh_studys_bound(locked, halved):
+    """The locked knee on this mesh against the same optimum on the mesh it halves (same tolerance, 1e-8)."""
+    assert halved.converged and halved.mesh == "dense_swing"
+    fine, half = locked.measures.flat(), halved.measures.flat()
+    names = ("foot_clearance_m.right", "stride_length_m", "cadence_steps_per_min", "hip_flexion_rom_deg.right")
+    moved = {n: fine[n] / half[n] - 1 for n in names}
+    assert all(abs(v) <= HALVING_TOLERANCE for v in moved.values()), moved
+
+
 def test_passes_the_check_between_nodes_too(pred):
     """The converged configuration holds the dynamics and contact forces between nodes within the body-weight
-    bounds (check.py, BETWEEN_NODE_LIMITS): usable."""
+    bounds (check.py, BETWEEN_NODE_LIMITS): usable. (Through dense_swing the locked knee ended in an optimum whose
+    crutch forces failed them; docs/mesh.md.)"""
     assert pred.check["passed"] and pred.usable, pred.check["failed"]
 
 

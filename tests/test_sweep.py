@@ -19,7 +19,9 @@ from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
                               csv_rows, expand_grid, keep_best, measure_spread, needs_second_start, planned_predictions,
-                              recommend, require_valid, restart_starts, second_start, spread_text, sweep)
+                              other_locked_route, recommend, require_valid, restart_starts, second_start, spread_text,
+                              sweep)
+from kafo_tuner.ocp.mesh import locked_start_mesh
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -383,6 +385,14 @@ def test_restarts_approach_every_setting_from_the_reference_and_the_other_side()
     # only the locked knee goes by the finer mesh (one solve per sweep, and every change is against it)
     assert all(s.via_mesh is None for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg",
                                                             solved, "dense_support_fine"))
+    # the clinician mesh's locked knee came from dense_support_fine's: again from the reference through the mesh it
+    # halves, the route its first solve did not take (a sweep offers no finer mesh there)
+    assert other_locked_route("dense_swing_fine") == "dense_swing" and other_locked_route("dense_support_fine") is None
+    assert locked_start_mesh("dense_swing_fine") == "dense_support_fine"
+    other = restart_starts("locked", _LOCKED_PARAMS, "reference", solved, None, "dense_swing")
+    assert other[1] == ("the reference through the dense_swing mesh", None, "dense_swing")
+    assert all(s.via_mesh is None for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg",
+                                                            solved, None, "dense_swing"))
     # a grid of one setting, first solved from the locked knee: the reference is the only other start there is
     alone = [_solved("locked", None), _solved("k_a=30 deg", 30)]
     assert [s.label for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "locked", alone)] == ["reference"]
@@ -390,13 +400,14 @@ def test_restarts_approach_every_setting_from_the_reference_and_the_other_side()
 
 
 @pytest.mark.parametrize("n_settings", [0, 1, 2, 4])
-@pytest.mark.parametrize("mesh", ["coarse", "dense_support"])
+@pytest.mark.parametrize("mesh", ["coarse", "dense_support", "dense_swing_fine"])
 def test_the_planned_total_counts_every_start_restart_starts_gives_when_all_converge(n_settings, mesh):
     """Progress is counted against this total from the first prediction, so it does not jump at the restarts."""
     solved = [_solved("locked", None)] + [_solved(f"k_a={20 + 10 * i} deg", 20 + 10 * i) for i in range(n_settings)]
-    finer = {"coarse": None, "dense_support": "dense_support_fine"}[mesh]
+    finer = {"coarse": None, "dense_support": "dense_support_fine", "dense_swing_fine": None}[mesh]
     first_start = {s.label: "reference" if i == 0 else solved[i - 1].label for i, s in enumerate(solved)}  # as a sweep chains them
-    restarts = sum(len(restart_starts(s.label, s.params, first_start[s.label], solved, finer)) for s in solved)
+    restarts = sum(len(restart_starts(s.label, s.params, first_start[s.label], solved, finer, other_locked_route(mesh)))
+                   for s in solved)
     assert planned_predictions(n_settings, restarts=True, mesh=mesh) == 1 + n_settings + restarts
     assert planned_predictions(n_settings, restarts=False, mesh=mesh) == 1 + n_settings
 

@@ -38,7 +38,8 @@ CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mis
 # joint-torque mismatch 0.0009 / 0.0066 BW h, foot-moment mismatch 0.0018 / 0.0019 BW h (locked knee / k_a 30
 # deg); the coarse preview 0.59 / 0.69 BW, 1.9 / 8.1 BW, 0.060 / 0.081, 0.034 / 0.051, 0.032 / 0.045 BW h.
 # Formulation 4 (2026-12-21) walks with longer leg swings: on dense_support_fine it needs 0.08-0.14 BW of pelvis force
-# and 0.10-0.16 BW of contact mismatch; on the clinician mesh dense_swing_fine, 0.036-0.052 and 0.045-0.091 (docs/mesh.md).
+# and 0.10-0.16 BW of contact mismatch; on the clinician mesh dense_swing_fine, 0.034-0.044 and 0.038-0.10, the optima a
+# sweep keeps 0.034-0.038 and 0.038-0.045 (2026-12-22; docs/mesh.md).
 # The bounds sit 2-3 times above the converged figures (room for larger flexion, whose knee acceleration jumps
 # at the end of the knee cycle) and below the coarse ones (forces 12-160 times, moments and torques 1.7-4):
 #   - forces 0.05 BW (38 N for the SCI subject with devices, 759 N): no more than 5 % of the weight unaccounted for at any time;

@@ -15,7 +15,8 @@ from ..gait.knee import KneeSetting, PerLegKnee, describe_setting, is_locked_set
 from ..gait.measures import measures_between_nodes
 from ..model.crutch_model import CrutchModel, build_model
 from ..ocp.problem import (Bounds, GRF_SLICES, HIPS, KNEES, CrutchOCP, Guess, NodeFunctions, ProblemSpec, build_mesh,
-                  coarser_mesh, default_bounds, rates_from_states)
+                  default_bounds, rates_from_states)
+from ..ocp.mesh import locked_start_mesh
 from ..gait.patterns import CONTACTS, load_pattern
 from .check import (CHECK_LIMITS, _knee_targets, _point_errors, between_node_errors,  # noqa: F401
                     independent_check, infeasibility_evidence, torques_over_bounds)
@@ -214,11 +215,12 @@ def _staged_start(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings,
         # against 0.011062) in one that halving moves by 1.2 % (docs/mesh.md)
         log(f"predict: first on the {via} mesh, then back on the {mesh} mesh from that solution")
         warm_start = staged = inputs.predict(knee, settings.but(mesh=via, via_mesh=None), warm_start)
-    coarser = coarser_mesh(mesh)
+    coarser = locked_start_mesh(mesh)
     if warm_start is None and coarser is not None:
         # the reference is laid out on the default mesh; a finer mesh started from it took 1,242 iterations
         # (locked knee, fine mesh), while the default-mesh solution refined took 73. A knee setting starts from
         # the locked knee of its own mesh, as in a sweep: refining a flexed-knee solution itself wandered.
+        # The clinician mesh's locked knee comes from dense_support_fine's, not the mesh it halves (mesh.py).
         start_mesh = coarser if is_locked_setting(knee) else mesh
         log(f"predict: {mesh} mesh, first the locked knee on the {start_mesh} mesh to start from")
         warm_start = staged = inputs.predict(None, settings.but(mesh=start_mesh, via_mesh=None), None)

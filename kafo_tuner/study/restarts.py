@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
 from ..gait.measures import ClinicalMeasures
-from ..ocp.mesh import finer_mesh
+from ..ocp.mesh import coarser_mesh, finer_mesh, locked_start_mesh
 from ..ocp.solve import INFEASIBLE_STATUSES
 from .sweep_grid import KNEE_DEFAULTS, MESHES, PARAMETERS
 from .sweep_results import BASELINE_LABEL, SettingResult, SettingStatus, StartRecord
@@ -47,13 +47,21 @@ class Start(NamedTuple):
     via_mesh: str | None = None
 
 
+def other_locked_route(mesh: str) -> str | None:
+    """The mesh ``mesh`` halves where its locked knee is first solved from another (``mesh.locked_start_mesh``):
+    the route a further start of the locked knee takes (from the reference through it), else None."""
+    halved = coarser_mesh(mesh)
+    return halved if halved is not None and halved != locked_start_mesh(mesh) else None
+
+
 def restart_starts(label: str, params: Mapping[str, float], first_start: str,
-                   solved: list[_Solved], finer_mesh: str | None = None) -> list[Start]:
+                   solved: list[_Solved], finer_mesh: str | None = None, other_route: str | None = None) -> list[Start]:
     """The further starts of one prediction.
 
-    The locked knee starts again from the nearest knee setting and, given ``finer_mesh`` (the mesh that
+    The locked knee starts again from the nearest knee setting; given ``finer_mesh`` (the mesh that
     halves the sweep's), from its own solution solved on that mesh and brought back: on ``dense_support``,
-    of a sweep's starts only that one reached a locked-knee optimum that survives halving. A knee setting
+    of a sweep's starts only that one reached a locked-knee optimum that survives halving; given ``other_route``
+    (``other_locked_route``), from the reference through that mesh, the route its first solve did not take. A knee setting
     starts again from the locked knee and from the nearest other setting, so it is approached from both
     sides of the grid;
     the reference only when there is no other start. (From the reference, k_a = 30 deg on the
@@ -68,6 +76,8 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
         if finer_mesh is not None:
             own = next((s.prediction for s in solved if s.label == label and s.converged), None)
             starts.append(Start(f"the {finer_mesh} mesh", own, finer_mesh))
+        if other_route is not None:
+            starts.append(Start(f"the reference through the {other_route} mesh", None, other_route))
         return starts
     starts = [Start(s.label, s.prediction) for s in usable if s.label == BASELINE_LABEL]
     if near is not None:
@@ -106,7 +116,8 @@ def planned_predictions(n_settings: int, restarts: bool = False, mesh: str = "de
     the locked knee; when several solve at once it can be off by a few, and the restart pass counts exactly."""
     total = 1 + n_settings
     if restarts:
-        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES)  # the locked knee's further starts
+        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES) + (other_locked_route(mesh) is not None)  # the
+        # locked knee's further starts
         if n_settings >= 1:  # the first setting: a neighbour (or the reference); the others: the locked knee and
             total += 1 + (n_settings - 1) * (1 + (n_settings >= 3))  # a neighbour other than the one they came from
     return total

@@ -37,8 +37,8 @@ from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from ..model.subject import Device, Subject
 # the grid, results, runners and restarts live in their own modules; their public names are kept here too
 from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best, kept_pool,  # noqa: F401
-                       measure_spread, needs_second_start, planned_predictions, restart_starts, second_start,
-                       spread_text)
+                       measure_spread, needs_second_start, other_locked_route, planned_predictions, restart_starts,
+                       second_start, spread_text)
 from .sweep_grid import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, PARAMETERS, LegGrid,  # noqa: F401
                          PlannedSetting, SweepGrid, Thresholds, expand_grid, require_valid)
 from .sweep_results import (BASELINE_LABEL, Recommendation, SettingResult, SettingStatus, StartRecord,  # noqa: F401
@@ -86,13 +86,14 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
 
     finer = finer_mesh(base_request["settings"]["mesh"])
     finer = finer if finer in MESHES else None  # not beyond the meshes a sweep offers (40/32 takes an hour)
+    route = other_locked_route(base_request["settings"]["mesh"])
     tasks: list[tuple[str, str, dict[str, Any]]] = []
     for label, (plan, key, pred, _, warm_label, _) in outcomes.items():
         knee = None if plan is None else plan.knee
         if key == key_of(knee, True):
             continue  # read back as the best of its starts
         params = _LOCKED_PARAMS if plan is None else plan.parameters
-        for start in restart_starts(label, params, warm_label or "reference", state.solved, finer):
+        for start in restart_starts(label, params, warm_label or "reference", state.solved, finer, route):
             payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
                        "settings": {**base_request["settings"], "via_mesh": start.via_mesh},
                        "warm_start": start.prediction, "abort_marker": marker}

@@ -22,7 +22,8 @@ DEFAULT_PATTERN = "four_point_alternating"
 # meshes a sweep offers: coarse = quick preview; fine = every default interval halved (several minutes a setting);
 # dense_support = four times the intervals per multiple support (the mesh study's, with symmetric and tolerance 1e-8)
 # dense_support_fine = dense_support halved; dense_swing_fine = more intervals in the leg swings and after each
-# strike, the clinician's, mesh-converged for formulation 4 (docs/mesh.md); its first stage dense_swing is not offered
+# strike, the clinician's, mesh-converged for formulation 4 (docs/mesh.md); dense_swing, the mesh it halves (a route
+# of its locked knee's further start), is not offered
 MESHES = ("default", "coarse", "fine", "dense_support", "dense_support_fine", "dense_swing_fine")
 
 class LegGrid(BaseModel):
