@@ -61,8 +61,9 @@ class Mesh:
 # on halving (formulation 3; docs/mesh.md).
 # "dense_swing_fine", the clinician mesh of formulation 4: between the nodes of dense_support_fine its gait needs
 # up to 0.14 BW of pelvis force, in the long leg swings (54 ms intervals) and after each strike, and halving moved
-# hip ROM by 11.6 %; on these sizes halving moves every measure under 2 % and the pelvis force stays within the
-# check's bound (check.BETWEEN_NODE_LIMITS); the crutch forces too at the optima a sweep keeps (docs/mesh.md).
+# hip ROM by 11.6 %; on these sizes halving moved every measure under 2 % (the locked knee through dense_swing; the
+# one through dense_support_fine moves clearance 5.4 %) and the forces between nodes stay within the check's bounds
+# (check.BETWEEN_NODE_LIMITS) at the optima a sweep keeps (docs/mesh.md).
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 8), "dense_support_fine": (20, 16),
               "dense_support_very_fine": (40, 32), "dense_swing": (15, 16, 24), "dense_swing_fine": (30, 32, 48)}
@@ -103,7 +104,7 @@ def coarser_mesh(mesh: str) -> str | None:
 # from dense_support_fine's (2026-12-22, SCI subject, half cycle, 1e-8). Through dense_swing it ended at objective
 # 1.2609 and failed the check between nodes (crutch force 0.077 BW); through dense_support_fine at 1.2272 and
 # passed (0.041 BW), as the warm chain of docs/mesh.md had (1.2277). The route through dense_swing stays one of a
-# sweep's further starts (restarts.restart_starts), so that the lower optimum of the two is kept.
+# sweep's further starts (restarts.restart_starts): of the starts, the lowest optimum that passes the check is kept.
 _LOCKED_START = {"dense_swing_fine": "dense_support_fine"}
 
 

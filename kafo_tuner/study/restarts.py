@@ -116,8 +116,8 @@ def planned_predictions(n_settings: int, restarts: bool = False, mesh: str = "de
     the locked knee; when several solve at once it can be off by a few, and the restart pass counts exactly."""
     total = 1 + n_settings
     if restarts:
-        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES) + (other_locked_route(mesh) is not None)  # the
-        # locked knee's further starts
+        # the locked knee's further starts
+        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES) + (other_locked_route(mesh) is not None)
         if n_settings >= 1:  # the first setting: a neighbour (or the reference); the others: the locked knee and
             total += 1 + (n_settings - 1) * (1 + (n_settings >= 3))  # a neighbour other than the one they came from
     return total
