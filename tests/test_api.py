@@ -173,9 +173,10 @@ def test_submit_list_and_cancel_a_queued_job(api_only):
     r = api_only.post("/v1/sweeps", json={"subject": SCI, "grid": {"k_a": [20, 30]}})
     assert r.status_code == 202
     created = r.json()
-    # without settings: the clinician preset, several starts: the baseline and 2 settings, the locked knee once
-    # more from a setting, and each setting once more (from its neighbour, from the locked knee)
-    assert created["status"] == "queued" and created["progress"] == {"done": 0, "total": 6, "current": None}
+    # without settings: the clinician preset, several starts: the baseline and 2 settings, the locked knee twice
+    # more (from a setting, and from the reference through dense_swing), and each setting once more (from its
+    # neighbour, from the locked knee)
+    assert created["status"] == "queued" and created["progress"] == {"done": 0, "total": 7, "current": None}
     assert r.headers["location"] == created["url"] == f"/v1/sweeps/{created['id']}"
     status = api_only.get(created["url"]).json()
     assert status["request"]["grid"]["k_a"] == [20, 30] and status["result"] is None
