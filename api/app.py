@@ -21,8 +21,9 @@ from web import STATIC_DIR
 
 from . import errors
 from .cleanup import RetentionThread
-from .config import Settings
+from .config import MAX_RECORDING_BYTES, RECORDING_PATH, RECORDING_TYPES, Settings
 from .figure_store import FigureStore
+from .recording_store import RecordingStore
 from .guard import RequestGuard
 from .jobs import JobStore
 from .routes import router
@@ -68,7 +69,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         figures = FigureStore(settings.cache_dir)
         app.state.store, app.state.manager, app.state.settings = store, manager, settings
         app.state.figures = figures
-        retention = (RetentionThread(store, ResultStore(settings.cache_dir), figures, settings.retention_days)
+        retention = (RetentionThread(store, ResultStore(settings.cache_dir), figures, settings.retention_days,
+                                     recordings=RecordingStore(settings.cache_dir))
                      if settings.retention_days else None)
         if manager is not None:
             manager.start()
@@ -87,7 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   lifespan=lifespan, docs_url=None, redoc_url=None, max_body_size=settings.max_body_bytes)
     app.state.settings = settings
     errors.install(app)
-    app.add_middleware(RequestGuard, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestGuard, max_body_bytes=settings.max_body_bytes,
+                       uploads={RECORDING_PATH: (RECORDING_TYPES, MAX_RECORDING_BYTES)})
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.allowed_hosts), www_redirect=False)
     app.include_router(router)
 

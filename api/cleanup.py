@@ -10,6 +10,7 @@ from kafo_tuner.study.results_store import ResultStore
 
 from .figure_store import FigureStore
 from .jobs import Job, JobStore, prediction_ids, utcnow
+from .recording_store import RecordingStore
 
 log = logging.getLogger("kafo_tuner.api.cleanup")
 
@@ -43,11 +44,12 @@ def purge_expired(store: JobStore, results: ResultStore, figures: FigureStore, d
 
 
 class RetentionThread:
-    """Purge expired jobs at start and then every ``every_s`` seconds, until stopped."""
+    """Purge expired jobs and uploaded trials at start and then every ``every_s`` seconds, until stopped."""
 
     def __init__(self, store: JobStore, results: ResultStore, figures: FigureStore, days: float,
-                 every_s: float = 3600.0) -> None:
+                 every_s: float = 3600.0, recordings: RecordingStore | None = None) -> None:
         self._args = (store, results, figures, days)
+        self._recordings = recordings
         self._every_s = every_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="kafo-retention", daemon=True)
@@ -58,6 +60,8 @@ class RetentionThread:
                 n = purge_expired(*self._args)
                 if n:
                     log.info("removed %d job(s) past the retention period", n)
+                if self._recordings is not None and (n := self._recordings.discard_older_than(self._args[3])):
+                    log.info("removed %d uploaded trial(s) past the retention period", n)
             except Exception:
                 log.exception("retention purge failed")
             if self._stop.wait(self._every_s):

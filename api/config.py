@@ -54,6 +54,11 @@ def _hosts_env(name: str) -> tuple[str, ...]:
     return tuple(h.strip() for h in raw.split(",") if h.strip())
 
 
+# an uploaded recorded trial (POST /v1/recordings) is a text file, not JSON, and may exceed max_body_bytes
+RECORDING_PATH = "/v1/recordings"
+MAX_RECORDING_BYTES = 8 * 1024 * 1024  # a 100 Hz IK .mot of one crutch cycle is some 200 KB
+RECORDING_TYPES = ("text/plain", "application/octet-stream")
+
 @dataclass(frozen=True)
 class Settings:
     """Where jobs are kept, where predictions run, where results are cached; who may use the service."""

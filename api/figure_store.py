@@ -27,6 +27,28 @@ def _drawing_version() -> str:
     return hashlib.sha256(Path(dashboard.__file__).read_bytes()).hexdigest()[:12]
 
 
+def write_gzip(path: Path, data: bytes) -> None:
+    """``data`` gzipped to ``path`` through a temporary file: a reader sees the whole file or none."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".gz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=5) as gz:
+            gz.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_gzip(path: Path) -> bytes | None:
+    """The content of a gzipped file, or None if it is absent or unreadable."""
+    try:
+        with gzip.open(path, "rb") as fh:
+            return fh.read()
+    except (OSError, EOFError):
+        return None
+
+
 class FigureStore:
     """Figure sets as gzip JSON files, computed at most once per key."""
 
@@ -49,37 +71,19 @@ class FigureStore:
     def _path(self, key: str) -> Path:
         return self.root / f"{key}-{_drawing_version()}.json.gz"
 
-    def _read(self, path: Path) -> bytes | None:
-        try:
-            with gzip.open(path, "rb") as fh:
-                return fh.read()
-        except (OSError, EOFError):
-            return None
-
-    def _write(self, path: Path, data: bytes) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".fig-", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=5) as gz:
-                gz.write(data)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
     def get_or_make_json(self, key: str, make: Callable[[], Figures]) -> bytes:
         """The stored figures of ``key`` as JSON bytes, made (once, whoever asks meanwhile) if absent."""
         path = self._path(key)
-        found = self._read(path)
+        found = read_gzip(path)
         if found is not None:
             return found
         with self._guard:
             lock = self._locks.setdefault(key, threading.Lock())
         with lock:
-            found = self._read(path)
+            found = read_gzip(path)
             if found is None:
                 found = json.dumps(make(), separators=(",", ":"), allow_nan=False).encode("utf-8")
-                self._write(path, found)
+                write_gzip(path, found)
         with self._guard:
             self._locks.pop(key, None)
         return found

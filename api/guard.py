@@ -4,9 +4,10 @@
   not take, 405 with the same ``Allow``.
 - A state-changing request (POST, PUT, PATCH, DELETE) from a page of another origin is refused (403),
   so a cross-site form cannot cancel or delete a job, even on an open loopback service.
-- A request body must be JSON (415 otherwise, and for a POST that names any other content type).
+- A request body must be JSON (415 otherwise, and for a POST that names any other content type), but on
+  an upload path (``uploads``: path -> accepted content types and size), which takes a file as is.
 - A declared body longer than the limit gets 413 before it is read (longer chunked bodies are cut
-  off by FastAPI's own ``max_body_size``).
+  off by FastAPI's own ``max_body_size``, which an upload route raises for itself).
 """
 
 from __future__ import annotations
@@ -42,8 +43,10 @@ async def _answer(send: Send, status: int, detail: str | None, headers: dict[str
 class RequestGuard:
     """Methods, origin, content type and declared size of requests under ``prefix``."""
 
-    def __init__(self, app: ASGIApp, max_body_bytes: int, prefix: str = "/v1") -> None:
+    def __init__(self, app: ASGIApp, max_body_bytes: int, prefix: str = "/v1",
+                 uploads: dict[str, tuple[tuple[str, ...], int]] | None = None) -> None:
         self.app, self.max_body_bytes, self.prefix = app, max_body_bytes, prefix
+        self.uploads = uploads or {}
         self._methods: list[tuple[int, re.Pattern[str], set[str]]] | None = None
 
     def _table(self, app: Any) -> list[tuple[int, re.Pattern[str], set[str]]]:
@@ -87,7 +90,7 @@ class RequestGuard:
             await _answer(send, 403, "cross-origin request refused")
             return
         if method in WITH_BODY:
-            error = self._body_error(headers)
+            error = self._body_error(headers, scope["path"])
             if error is not None:
                 await _answer(send, *error)
                 return
@@ -105,7 +108,8 @@ class RequestGuard:
         host = headers.get("host", "")
         return urlsplit(origin).netloc.lower() != host.lower()
 
-    def _body_error(self, headers: Headers) -> tuple[int, str] | None:
+    def _body_error(self, headers: Headers, path: str) -> tuple[int, str] | None:
+        types, limit = self.uploads.get(path, (None, self.max_body_bytes))
         length = headers.get("content-length")
         declared: Any = None
         if length is not None:
@@ -113,10 +117,15 @@ class RequestGuard:
                 declared = int(length)
             except ValueError:
                 return 400, "Content-Length is not a number"
-            if declared > self.max_body_bytes:
-                return 413, f"request body larger than {self.max_body_bytes} bytes"
+            if declared > limit:
+                return 413, f"request body larger than {limit} bytes"
         has_body = bool(declared) or "transfer-encoding" in headers
         content_type = headers.get("content-type")
+        if types is not None:
+            kind = (content_type or "").split(";", 1)[0].strip().lower()
+            if kind not in types:
+                return 415, f"send the file as is, with Content-Type {' or '.join(types)}"
+            return None
         if (content_type is not None and not is_json(content_type)) or (has_body and content_type is None):
             return 415, "the request body must be JSON (Content-Type: application/json)"
         return None

@@ -12,9 +12,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Path as PathParam, Query, Request, Response
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from kafo_tuner import __version__
+from kafo_tuner.gait.observed import ObservedGait
 from kafo_tuner.gait.patterns import available_patterns
 from kafo_tuner.study.results_store import ResultStore
 from kafo_tuner.model.subject import Device, Subject
@@ -22,10 +24,12 @@ from kafo_tuner.study.sweep import KNEE_DEFAULTS, MAX_SETTINGS, MESHES, SweepRes
 
 from .access import Client, current_client
 from .cleanup import remove_job
+from .config import MAX_RECORDING_BYTES, RECORDING_TYPES
 from .figure_store import FigureStore
 from .jobs import Job, JobStore, QuotaExceeded
+from .recording_store import RecordingStore
 from .schemas import (ErrorBody, FigureSet, Health, JobCreated, JobLinks, JobList, JobStatus, JobSummary,
-                      Progress, SweepRequest, ValidationErrorBody, ValidationReport, iso)
+                      Progress, RecordingCreated, SweepRequest, ValidationErrorBody, ValidationReport, iso)
 
 RETRY_AFTER_S = 60
 MAX_OFFSET = 1_000_000_000
@@ -77,6 +81,32 @@ def _results(request: Request) -> ResultStore:
 
 def _figures(request: Request) -> FigureStore:
     return request.app.state.figures
+
+
+def _recordings(request: Request) -> RecordingStore:
+    return RecordingStore(request.app.state.settings.cache_dir)
+
+
+def _refused(loc: tuple[str, ...], msg: str, given: Any = None) -> RequestValidationError:
+    """A 422 naming one field, in the shape of every other refused field."""
+    return RequestValidationError([{"loc": ("body", *loc), "msg": msg, "type": "value_error", "input": given}])
+
+
+def _with_recording(request: Request, body: SweepRequest) -> SweepRequest:
+    """The request with its uploaded recording under ``observed`` (the request's own observed fields laid over it);
+    422 naming ``recording`` if no such upload, ``observed`` if the two disagree."""
+    if body.recording is None:
+        return body
+    stored = _recordings(request).get(body.recording)
+    if stored is None:
+        raise _refused(("recording",), "no uploaded recording of this id; upload the .mot again "
+                                       "(POST /v1/recordings)", body.recording)
+    try:
+        observed = stored.overlaid(body.observed)
+    except ValueError as err:  # pydantic's ValidationError too
+        why = "; ".join(e["msg"] for e in err.errors()) if hasattr(err, "errors") else str(err)
+        raise _refused(("observed",), f"does not agree with the recording {stored.recording.source}: {why}") from None
+    return body.model_copy(update={"observed": observed})
 
 
 def _links(job_id: str) -> JobLinks:
@@ -144,6 +174,7 @@ def submit_sweep(request: Request, response: Response, client: Client,
                  body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> JobCreated:
     """Queue a sweep: the locked-knee baseline, then one prediction per setting of the grid."""
     settings = request.app.state.settings
+    body = _with_recording(request, body)
     try:
         job = _store(request).create(body.model_dump(mode="json"), total=body.total_predictions, client=client,
                                      max_active=settings.max_active_jobs)
@@ -160,8 +191,10 @@ def submit_sweep(request: Request, response: Response, client: Client,
 
 @jobs_router.post("/sweeps/validate", response_model=ValidationReport, tags=["sweeps"],
                   summary="Check a sweep request without submitting it", responses={**BODY, **UNSAFE})
-def validate_sweep(body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> ValidationReport:
+def validate_sweep(request: Request,
+                   body: Annotated[SweepRequest, Body(openapi_examples=SWEEP_EXAMPLES)]) -> ValidationReport:
     """The same checks as POST /v1/sweeps; nothing is queued."""
+    _with_recording(request, body)
     labels = [p.label for p in expand_grid(body.grid)]
     return ValidationReport(settings=len(labels), predictions=len(labels) + 1, labels=labels)
 
@@ -276,6 +309,34 @@ def prediction_file(request: Request, job_id: JobId, label: Label, client: Clien
         (pred.write_mot if fmt == "mot" else pred.write_sto)(str(path))
         text = path.read_text(encoding="utf-8")
     return Response(text, media_type=MEDIA[fmt], headers=headers)
+
+
+# ---------------------------------------------------------------------------- recordings
+
+@jobs_router.post("/recordings", status_code=201, response_model=RecordingCreated, tags=["sweeps"],
+                  summary="Upload a recorded locked-knee trial (OpenSim inverse-kinematics .mot)",
+                  max_body_size=MAX_RECORDING_BYTES,
+                  openapi_extra={"requestBody": {"required": True, "description": (
+                      "The .mot file as is: OpenSim's header ending in 'endheader', a row of column labels "
+                      "(time, then coordinates by name), rows of numbers; one gait cycle from left crutch off."),
+                      "content": {t: {"schema": {"type": "string"}} for t in RECORDING_TYPES}}},
+                  responses={201: {"description": "Stored; give its id as ``recording`` in a sweep request."},
+                             413: {"model": ErrorBody, "description": f"Larger than {MAX_RECORDING_BYTES} bytes."},
+                             415: {"model": ErrorBody, "description": f"Not sent as {' or '.join(RECORDING_TYPES)}."},
+                             **UNSAFE})
+async def upload_recording(request: Request,
+                           name: Annotated[str, Query(min_length=1, max_length=120, pattern=r"^[^/\\\x00-\x1f]+$",
+                                                      description="The file's name, for messages.")] = "trial.mot",
+                           ) -> RecordingCreated:
+    """Read the trial (422 saying what is wrong with the file) and keep it for sweep requests."""
+    try:
+        gait = ObservedGait.from_mot_bytes(await request.body(), name)
+    except ValueError as err:
+        raise _refused((), str(err)) from None
+    rec = gait.recording
+    return RecordingCreated(id=_recordings(request).put(gait), source=rec.source, rows=len(rec.time),
+                            duration_s=rec.time[-1] - rec.time[0], coordinates=sorted(rec.coordinates),
+                            observed=gait.model_copy(update={"recording": None}))
 
 
 # ---------------------------------------------------------------------------- service

@@ -174,6 +174,9 @@ class SweepRequest(BaseModel):
         "study's subjects, else a typical SCI crutch gait."))
     formulation: Formulation | None = Field(None, description=(
         "Cost terms and weights, cost mode and timing tolerance; omitted: the study's (integral cost, +-20 %)."))
+    recording: str | None = Field(None, pattern=r"^[0-9a-f]{32}$", description=(
+        "Id of a recorded locked-knee trial uploaded with POST /v1/recordings: the reference tracks it. Fields "
+        "given in ``observed`` are laid over what is measured from it (foot clearance, which it does not give)."))
 
     @model_validator(mode="before")
     @classmethod
@@ -207,6 +210,18 @@ class SweepRequest(BaseModel):
     def total_predictions(self) -> int:
         """Locked-knee baseline plus one per setting, and with restarts their further starts (``planned_predictions``)."""
         return planned_predictions(self.grid.size, self.settings.restarts, self.settings.mesh)
+
+
+class RecordingCreated(BaseModel):
+    """An uploaded recorded trial: its id for ``SweepRequest.recording`` and what was read from it."""
+
+    id: str = Field(..., description="Give it as ``recording`` in a sweep request.")
+    source: str = Field(..., description="The file's name.")
+    rows: int = Field(..., description="Samples over the cycle.")
+    duration_s: float = Field(..., description="The cycle's duration, s.")
+    coordinates: list[str] = Field(..., description="The model's coordinates the trial gives (others are held at 0).")
+    observed: ObservedGait = Field(..., description="Stride, cadence and hip flexion ROM measured from the trial "
+                                                    "(without its samples).")
 
 
 class Progress(BaseModel):

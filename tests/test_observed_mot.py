@@ -27,75 +27,17 @@ wrong.
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from ik_trial import ROWS, STRIDE_M, opensim_ik
 from kafo_tuner.model.crutch_model import COORDINATES
 from kafo_tuner.gait.observed import ObservedGait
-from kafo_tuner.model.osim import coordinate_range, write_osim
-
-IK_SCRIPT = Path(__file__).with_name("opensim_ik.py")
-ROWS = 31
-CYCLE_S = 120.0 / 30.23  # the study's SCI subject's cadence
-STRIDE_M = 0.5
-UPPER_BODY = ("lumbar", "arm_", "elbow", "pro_sup", "wrist")
-TRANSLATIONS = ("pelvis_tx", "pelvis_ty", "pelvis_tz")
-
-
-def synthetic_cycle(coordinates: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """(time, q): one smooth periodic locked-knee cycle, rad and m, columns in ``coordinates`` order;
-    upper body at 0, every angle back at its start, pelvis_tx advancing ``STRIDE_M``."""
-    t = np.linspace(0.0, CYCLE_S, ROWS)
-    w = 2.0 * np.pi * t / CYCLE_S
-    shape = {
-        "pelvis_tilt": 0.05 + 0.04 * np.sin(w) + 0.01 * np.cos(2 * w),
-        "pelvis_list": 0.03 * np.sin(w + 0.5),
-        "pelvis_rotation": 0.06 * np.sin(w + 1.0),
-        "pelvis_tx": STRIDE_M * t / CYCLE_S + 0.02 * np.sin(w),
-        "pelvis_ty": 0.9 + 0.02 * np.cos(2 * w),
-        "pelvis_tz": 0.01 * np.sin(w),
-        "hip_flexion_r": 0.25 + 0.5 * np.sin(w) + 0.05 * np.sin(2 * w),
-        "hip_flexion_l": 0.25 - 0.47 * np.sin(w) + 0.04 * np.cos(2 * w),
-    }
-    for side, phase in (("r", 0.3), ("l", 2.0)):
-        shape[f"hip_adduction_{side}"] = 0.05 * np.sin(w + phase)
-        shape[f"hip_rotation_{side}"] = 0.04 * np.sin(w + phase + 1.0)
-        shape[f"knee_angle_{side}"] = 0.06 + 0.03 * np.sin(w + phase)  # the locked orthosis' small play
-    q = np.zeros((ROWS, len(coordinates)))
-    for j, name in enumerate(coordinates):
-        if name in shape:
-            q[:, j] = shape[name]
-        else:
-            assert name.startswith(UPPER_BODY), name
-    return t, q
-
 
 @pytest.fixture(scope="module")
 def ik_run(sci_model, tmp_path_factory):
     """The exported model and cycle, and OpenSim's inverse kinematics of them (``ik.mot``)."""
-    probe = subprocess.run([sys.executable, "-c", "import opensim"], capture_output=True, text=True, timeout=120)
-    if probe.returncode != 0:
-        pytest.skip(f"opensim cannot be imported in a subprocess: {probe.stderr.strip()[-300:]}")
-    tmp = tmp_path_factory.mktemp("opensim_ik")
-    names = tuple(sci_model.coordinates)
-    time, q = synthetic_cycle(names)
-    for j, name in enumerate(names):  # the cycle is a plausible one: inside every joint range
-        lo, hi = coordinate_range(name, name not in TRANSLATIONS)
-        assert lo <= q[:, j].min() and q[:, j].max() <= hi, name
-    hold = [n for n in names if n.startswith(UPPER_BODY)]
-    model_path, states_path = tmp / "sci.osim", tmp / "states.npz"
-    write_osim(sci_model, str(model_path))
-    np.savez(states_path, time=time, coordinates=np.array(names), q=q, hold=np.array(hold))
-    done = subprocess.run([sys.executable, str(IK_SCRIPT), str(model_path), str(states_path), str(tmp)],
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, f"opensim_ik.py failed:\n{done.stdout[-2000:]}\n{done.stderr[-3000:]}"
-    report = json.loads(done.stdout.strip().splitlines()[-1])
-    return {"dir": tmp, "names": names, "time": time, "q": q, "hold": hold, "report": report}
+    return opensim_ik(sci_model, tmp_path_factory.mktemp("opensim_ik"))
 
 
 def _tolerance(report: dict) -> float:
@@ -227,5 +169,27 @@ def test_bad_file_is_refused_clearly(tmp_path, case):
 
 
 def test_missing_file_is_refused_clearly(tmp_path):
-    with pytest.raises(ValueError, match=r"absent\.mot: not an OpenSim storage file.*No such file"):
+    with pytest.raises(ValueError, match=r"absent\.mot: cannot be read: No such file"):
         ObservedGait.from_mot(tmp_path / "absent.mot")
+
+
+def test_the_clinics_fields_are_laid_over_the_recording(tmp_path):
+    import argparse
+
+    from kafo_tuner.cli.gait import add_gait_args, observed_from_args
+
+    labels, rows = _good()
+    path = tmp_path / "good.mot"
+    path.write_text(_mot(labels, rows))
+    parser = argparse.ArgumentParser()
+    add_gait_args(parser)
+    gait = observed_from_args(parser.parse_args(["--observed-mot", str(path), "--observed-clearance", "3.6", "1.5",
+                                                 "--observed-cadence", "28"]))
+    read = ObservedGait.from_mot(path)
+    assert gait.recording == read.recording and gait.stride_length_m == read.stride_length_m  # from the file
+    assert gait.cadence_steps_per_min == 28 and gait.foot_clearance_m.left == pytest.approx(0.015)  # the clinic's
+    with pytest.raises(ValueError, match="disagrees with stride x cadence"):  # checked together, as one walk
+        read.overlaid(ObservedGait(walking_speed_m_s=3 * read.stride_length_m * read.cadence_steps_per_min / 120))
+    with pytest.raises(ValueError, match="one recorded trial"):
+        read.overlaid(read)
+    assert read.overlaid(None) is read

@@ -17,7 +17,9 @@ import httpx
 import pytest
 
 from api.testing import running_server
+from ik_trial import opensim_ik
 from kafo_tuner import SolveSettings
+from kafo_tuner.gait.observed import ObservedGait
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -135,6 +137,38 @@ def test_the_observed_walk_goes_into_the_request_and_the_api_takes_it(server, pa
     body = page.evaluate("() => buildRequest().body")
     r = httpx.post(server.url + "/v1/sweeps/validate", json=body)
     assert r.status_code == 422 and "disagrees" in r.text and '"observed"' in r.text
+
+
+def test_a_recorded_trial_is_uploaded_from_the_form_and_named_in_the_request(server, page, sci_model, tmp_path):
+    mot = opensim_ik(sci_model, tmp_path)["dir"] / "ik.mot"  # a file OpenSim itself wrote
+    read = ObservedGait.from_mot(mot)
+    page.goto(server.url + "/")
+    page.click("#observed-walk summary")
+    page.set_input_files("#obs_mot", str(mot))
+    page.locator("#obs_mot_remove").wait_for(state="visible")
+    info = page.text_content("#obs_mot_info")
+    assert f"ik.mot: {len(read.recording.time)} samples" in info and f"{read.cadence_steps_per_min:.1f} steps/min" in info
+    assert page.get_attribute("#obs_stride", "placeholder") == f"{read.stride_length_m:.2f}"
+    page.fill("#obs_clear_r", "3.6")
+    page.fill("#obs_clear_l", "1.5")
+    body = page.evaluate("() => buildRequest().body")
+    assert len(body["recording"]) == 32 and set(body["observed"]) == {"foot_clearance_m"}
+    assert httpx.post(server.url + "/v1/sweeps/validate", json=body).json()["valid"] is True
+    page.screenshot(path=str(ARTIFACTS / "web-recorded-trial.png"), full_page=True)
+    # a file that is not one cycle: the service's reason under the field, and no recording in the request
+    bad = tmp_path / "notes.mot"
+    bad.write_text("My notes on today's walk.\n")
+    page.set_input_files("#obs_mot", str(bad))
+    err = page.locator('p.error[data-for="obs_mot"]')
+    err.wait_for(state="visible")
+    assert "notes.mot: not an OpenSim storage file" in err.inner_text()
+    assert "recording" not in page.evaluate("() => buildRequest().body")
+    page.set_input_files("#obs_mot", str(mot))
+    page.locator("#obs_mot_remove").wait_for(state="visible")
+    page.click("#obs_mot_remove")
+    assert "recording" not in page.evaluate("() => buildRequest().body")
+    assert page.get_attribute("#obs_stride", "placeholder") == ""
+    assert not page.errors, page.errors
 
 
 @pytest.mark.slow  # a real sweep: slow tier

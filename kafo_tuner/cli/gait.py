@@ -20,7 +20,8 @@ def add_gait_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--observed-clearance", type=float, nargs=2, default=None, metavar=("R", "L"),
                    help="foot clearance right and left, cm")
     g.add_argument("--observed-mot", default=None, metavar="FILE",
-                   help="a recorded locked-knee cycle: OpenSim inverse-kinematics .mot (overrides the values above)")
+                   help="a recorded locked-knee cycle: OpenSim inverse-kinematics .mot (the values above, if given, are laid "
+                        "over what is measured from it)")
     f = p.add_argument_group("formulation")
     f.add_argument("--cost-mode", choices=("integral", "per_distance", "mean"), default="integral",
                    help="the cost integral as is (the study's, default), per metre, or per second")
@@ -31,14 +32,15 @@ def add_gait_args(p: argparse.ArgumentParser) -> None:
 
 def observed_from_args(args: argparse.Namespace) -> ObservedGait | None:
     """The observed walk from the flags, or None when none is given (ValueError / ValidationError: exit 2)."""
-    if args.observed_mot:
-        return ObservedGait.from_mot(args.observed_mot)
     values = {"walking_speed_m_s": args.observed_speed, "cadence_steps_per_min": args.observed_cadence,
               "stride_length_m": args.observed_stride,
               "hip_flexion_rom_deg": args.observed_hip_rom,
               "foot_clearance_m": None if args.observed_clearance is None else [v / 100 for v in args.observed_clearance]}
     given = {k: v for k, v in values.items() if v is not None}
-    return ObservedGait(**given) if given else None
+    clinic = ObservedGait(**given) if given else None
+    if args.observed_mot:
+        return ObservedGait.from_mot(args.observed_mot).overlaid(clinic)
+    return clinic
 
 
 def formulation_from_args(args: argparse.Namespace) -> Formulation | None:

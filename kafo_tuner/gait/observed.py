@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 
 from .measures import Bilateral
 from ..model.crutch_model import COORDINATES
-from ..model.opensim_files import read_storage
+from ..model.opensim_files import parse_storage
 from ..model.subject import Subject
 
 # coordinates of OpenSim's standard gait models (gait2392, Rajagopal 2015) that this model locks at 0
@@ -126,66 +126,85 @@ class ObservedGait(BaseModel):
         """What of it shapes the reference (for its content hash)."""
         return self.model_dump(exclude={"source"})
 
+    def overlaid(self, clinic: "ObservedGait | None") -> "ObservedGait":
+        """This walk (a recorded trial's) with every field ``clinic`` sets laid over it: a recording completed
+        or corrected by what the clinic measured (foot clearance, which a recording does not give)."""
+        if clinic is None:
+            return self
+        if clinic.recording is not None and self.recording is not None:
+            raise ValueError("give one recorded trial, not two")
+        return ObservedGait.model_validate({**self.model_dump(), **clinic.model_dump(exclude_unset=True)})
+
     # ----- a recorded trial ------------------------------------------------------------
     @classmethod
     def from_mot(cls, path: str | Path) -> "ObservedGait":
-        """A recorded locked-knee cycle from an OpenSim inverse-kinematics ``.mot`` (coordinates by name).
+        """A recorded locked-knee cycle from an OpenSim inverse-kinematics ``.mot`` file (``from_mot_bytes``)."""
+        path = Path(path)
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            raise ValueError(f"{path.name}: cannot be read: {err.strerror or err}") from None
+        return cls.from_mot_bytes(data, path.name)
+
+    @classmethod
+    def from_mot_bytes(cls, content: bytes, name: str) -> "ObservedGait":
+        """A recorded locked-knee cycle from the content of an OpenSim inverse-kinematics ``.mot`` (coordinates
+        by name); ``name`` is the file's, for messages and the source (an upload has no path).
 
         The file must hold one gait cycle starting at left crutch off (the pattern's first event). Its
         stride, cadence and hip flexion ROM are measured from it; foot clearance needs the model and is
         left to the reference. Raises ValueError naming what is wrong with the file."""
-        path = Path(path)
         try:
-            labels, data, in_degrees = read_storage(path)
-        except (OSError, StopIteration, ValueError, IndexError) as err:
+            labels, data, in_degrees = parse_storage(content.decode("utf-8"))
+        except (StopIteration, ValueError, IndexError) as err:  # UnicodeDecodeError is a ValueError
             detail = "no 'endheader' line" if isinstance(err, StopIteration) else str(err) or type(err).__name__
-            raise ValueError(f"{path.name}: not an OpenSim storage file (header ending in 'endheader', then a "
+            raise ValueError(f"{name}: not an OpenSim storage file (header ending in 'endheader', then a "
                              f"row of column labels and rows of numbers): {detail}") from None
         labels = [lb.strip() for lb in labels]
         if not labels or labels[0] != "time":
-            raise ValueError(f"{path.name}: the first column must be 'time', found {labels[:1]}")
+            raise ValueError(f"{name}: the first column must be 'time', found {labels[:1]}")
         if len(data) < MIN_ROWS:  # before the shape check: a file of no rows reads as a 1-d empty array
-            raise ValueError(f"{path.name}: {len(data)} rows; one gait cycle needs at least {MIN_ROWS}")
+            raise ValueError(f"{name}: {len(data)} rows; one gait cycle needs at least {MIN_ROWS}")
         if data.ndim != 2 or data.shape[1] != len(labels):
-            raise ValueError(f"{path.name}: rows do not have one value per column label")
+            raise ValueError(f"{name}: rows do not have one value per column label")
         if not np.all(np.isfinite(data)):  # a NaN would pass every check below and spread into the reference
             row, col = np.argwhere(~np.isfinite(data))[0]
-            raise ValueError(f"{path.name}: {labels[col]} at row {row + 1} is {data[row, col]}, not a finite number")
+            raise ValueError(f"{name}: {labels[col]} at row {row + 1} is {data[row, col]}, not a finite number")
         unknown = [lb for lb in labels[1:] if lb not in COORDINATES and lb not in LOCKED_COORDINATES]
         if unknown:
-            raise ValueError(f"{path.name}: unknown coordinates {unknown[:5]}{' ...' if len(unknown) > 5 else ''}; "
+            raise ValueError(f"{name}: unknown coordinates {unknown[:5]}{' ...' if len(unknown) > 5 else ''}; "
                              f"expected this model's names ({', '.join(COORDINATES[:4])}, ...)")
         missing = [c for c in ("pelvis_tx", "hip_flexion_r", "hip_flexion_l") if c not in labels]
         if missing:
-            raise ValueError(f"{path.name}: the trial needs the coordinates {missing}")
+            raise ValueError(f"{name}: the trial needs the coordinates {missing}")
         time = data[:, 0]
         if not np.all(np.diff(time) > 0):
-            raise ValueError(f"{path.name}: time must increase from row to row")
+            raise ValueError(f"{name}: time must increase from row to row")
         coords: dict[str, list[float]] = {}
-        for j, name in enumerate(labels[1:], start=1):
-            if name in LOCKED_COORDINATES:
+        for j, coord in enumerate(labels[1:], start=1):
+            if coord in LOCKED_COORDINATES:
                 continue
             col = data[:, j]
-            coords[name] = (np.radians(col) if in_degrees and name not in TRANSLATIONS else col).tolist()
+            coords[coord] = (np.radians(col) if in_degrees and coord not in TRANSLATIONS else col).tolist()
         advance = coords["pelvis_tx"][-1] - coords["pelvis_tx"][0]
         if advance <= 0.05:
-            raise ValueError(f"{path.name}: the pelvis advances {advance:.3f} m; a gait cycle must move forward")
+            raise ValueError(f"{name}: the pelvis advances {advance:.3f} m; a gait cycle must move forward")
         drift = {n: abs(v[-1] - v[0]) for n, v in coords.items() if n not in TRANSLATIONS}
         worst = max(drift, key=drift.get)
         if drift[worst] > PERIODIC_TOLERANCE_RAD:
-            raise ValueError(f"{path.name}: not one gait cycle: {worst} ends {np.degrees(drift[worst]):.1f} deg from "
+            raise ValueError(f"{name}: not one gait cycle: {worst} ends {np.degrees(drift[worst]):.1f} deg from "
                              f"where it began (at most {np.degrees(PERIODIC_TOLERANCE_RAD):.0f} deg)")
         duration = float(time[-1] - time[0])
         rom = {s: float(np.degrees(np.ptp(coords[f"hip_flexion_{s}"]))) for s in ("r", "l")}
         try:
             return cls(cadence_steps_per_min=120.0 / duration, stride_length_m=float(advance),
                        hip_flexion_rom_deg=Bilateral(right=rom["r"], left=rom["l"]),
-                       recording=RecordedTrial(source=path.name, time=time.tolist(), coordinates=coords),
-                       source=f"recorded trial {path.name}")
+                       recording=RecordedTrial(source=name, time=time.tolist(), coordinates=coords),
+                       source=f"recorded trial {name}")
         except ValueError as err:  # pydantic's range checks, which do not name the file or the measured values
             why = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'hip_flexion_rom_deg'}: {e['msg']}"
                             for e in err.errors()) if hasattr(err, "errors") else str(err)
-            raise ValueError(f"{path.name}: not a locked-knee crutch cycle: cadence {120.0 / duration:.1f} steps/min, "
+            raise ValueError(f"{name}: not a locked-knee crutch cycle: cadence {120.0 / duration:.1f} steps/min, "
                              f"stride {advance:.3f} m, hip flexion ROM {rom['r']:.1f}/{rom['l']:.1f} deg (right/left) "
                              f"({why})") from None
 

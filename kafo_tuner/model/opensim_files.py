@@ -23,11 +23,16 @@ def write_storage(path: str | Path, name: str, time: np.ndarray, labels: Sequenc
     return path
 
 
-def read_storage(path: str | Path) -> tuple[list[str], np.ndarray, bool]:
-    """Read a storage file written by ``write_storage`` or OpenSim: labels (time first), data, inDegrees."""
-    lines = Path(path).read_text().splitlines()
+def parse_storage(text: str) -> tuple[list[str], np.ndarray, bool]:
+    """A storage file's text as labels (time first), data and inDegrees (an uploaded file has no path)."""
+    lines = text.splitlines()
     end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     in_degrees = any(ln.strip().lower() == "indegrees=yes" for ln in lines[:end])
     labels = lines[end + 1].split("\t")
     data = np.array([[float(v) for v in ln.split("\t")] for ln in lines[end + 2:] if ln.strip()])
     return labels, data, in_degrees
+
+
+def read_storage(path: str | Path) -> tuple[list[str], np.ndarray, bool]:
+    """Read a storage file written by ``write_storage`` or OpenSim: labels (time first), data, inDegrees."""
+    return parse_storage(Path(path).read_text())

@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { job: null, timer: null, validateTimer: null, result: null, auth: "open" };
+const state = { job: null, timer: null, validateTimer: null, result: null, auth: "open", recording: null };
 const TOKEN_KEY = "kafo-tuner-token";
 
 // ------------------------------------------------------------------ access: the bearer token, kept for the session
@@ -105,7 +105,7 @@ function buildRequest() {
   const accurate = ACCURATE[mesh] || {};
   const observed = observedWalk(errors);
   return { body: { subject, device, grid, pattern: val("pattern"), settings: { mesh, ...accurate },
-                   ...(observed ? { observed } : {}) },
+                   ...(observed ? { observed } : {}), ...(state.recording ? { recording: state.recording.id } : {}) },
            errors, n };
 }
 
@@ -132,6 +132,43 @@ function observedWalk(errors) {
   return Object.keys(obs).length ? obs : null;
 }
 
+// ------------------------------------------------------------------ a recorded trial: uploaded once, named by its id
+function showRecording(rec) {
+  // what was read from the trial, as the placeholders of the fields it fills
+  state.recording = rec;
+  const o = (rec && rec.observed) || {};
+  const hint = (id, v) => { $(id).placeholder = v === undefined || v === null ? "" : String(v); };
+  hint("obs_cadence", o.cadence_steps_per_min && o.cadence_steps_per_min.toFixed(1));
+  hint("obs_stride", o.stride_length_m && o.stride_length_m.toFixed(2));
+  const rom = o.hip_flexion_rom_deg;
+  hint("obs_rom_r", rom && rom.right.toFixed(0)); hint("obs_rom_l", rom && rom.left.toFixed(0));
+  $("obs_mot_remove").hidden = !rec;
+  $("obs_mot_info").textContent = !rec ? "One locked-knee gait cycle from left crutch off. The prediction then " +
+      "starts from this walk; what you enter below replaces what is measured from it."
+    : `${rec.source}: ${rec.rows} samples over ${rec.duration_s.toFixed(2)} s, ${rec.coordinates.length} coordinates` +
+      (o.cadence_steps_per_min ? `; cadence ${o.cadence_steps_per_min.toFixed(1)} steps/min, stride ` +
+        `${o.stride_length_m.toFixed(2)} m, hip flexion range ${rom.right.toFixed(0)} / ${rom.left.toFixed(0)}°` : "") +
+      ". The prediction starts from this walk; what you enter below replaces what is measured from it.";
+}
+
+async function uploadRecording() {
+  const file = $("obs_mot").files[0];
+  showRecording(null);
+  if (!file) { scheduleValidate(); return; }
+  const errors = {};
+  try {
+    const r = await api(`/v1/recordings?name=${encodeURIComponent(file.name)}`,
+                        { method: "POST", headers: { "Content-Type": "text/plain" }, body: file });
+    const data = await r.json();
+    if (r.status === 201) showRecording(data);
+    else if (r.status === 422) errors.obs_mot = (data.detail || []).map((e) => e.msg).join(" ");
+    else errors.obs_mot = `${file.name}: ${data.detail || `the service answered ${r.status}`}.`;
+  } catch (err) { errors.obs_mot = `The service does not answer (${err}).`; }
+  if (errors.obs_mot) { $("obs_mot").value = ""; showErrors(errors); } else scheduleValidate();
+}
+
+function removeRecording() { $("obs_mot").value = ""; showRecording(null); scheduleValidate(); }
+
 // ------------------------------------------------------------------ inline messages
 const FIELD_OF = { "subject.mass_kg": "mass_kg", "subject.height_m": "height_m", "subject.sex": "sex",
   "subject.hip_capacity": "hip_capacity", "device.knee_motor_peak_torque_nm": "motor_limit",
@@ -139,7 +176,7 @@ const FIELD_OF = { "subject.mass_kg": "mass_kg", "subject.height_m": "height_m",
   "grid.t_c": "t_c", grid: "grid", pattern: "pattern", "settings.mesh": "mesh", settings: "mesh",
   "observed.cadence_steps_per_min": "obs_cadence", "observed.stride_length_m": "obs_stride",
   "observed.walking_speed_m_s": "obs_speed", "observed.hip_flexion_rom_deg": "obs_rom",
-  "observed.foot_clearance_m": "obs_clear", observed: "observed" };
+  "observed.foot_clearance_m": "obs_clear", observed: "observed", recording: "obs_mot" };
 
 function showErrors(errors) {
   document.querySelectorAll("p.error[data-for]").forEach((p) => {
@@ -229,6 +266,10 @@ function fillForm(req) {
   if (o.foot_clearance_m) {
     set("obs_clear_r", Math.round(o.foot_clearance_m.right * 1000) / 10); set("obs_clear_l", Math.round(o.foot_clearance_m.left * 1000) / 10);
   }
+  const trial = o.recording;  // a reopened job holds its trial; the upload it named may be gone by now
+  showRecording(req.recording && trial ? { id: req.recording, source: trial.source, rows: trial.time.length,
+    duration_s: trial.time[trial.time.length - 1] - trial.time[0], coordinates: Object.keys(trial.coordinates),
+    observed: o } : null);
   if (req.observed) $("observed-walk").open = true;
   showMeshHint();
   scheduleValidate();
@@ -434,7 +475,8 @@ async function loadDefaults() {
 document.addEventListener("DOMContentLoaded", async () => {
   $("sweep-form").addEventListener("submit", submit);
   $("sweep-form").addEventListener("input", scheduleValidate);
-  $("sweep-form").addEventListener("change", scheduleValidate);
+  $("sweep-form").addEventListener("change", (ev) => { if (ev.target.id === "obs_mot") uploadRecording(); else scheduleValidate(); });
+  $("obs_mot_remove").addEventListener("click", removeRecording);
   $("cancel").addEventListener("click", cancel);
   $("setting-pick").addEventListener("change", showSetting);
   $("mesh").addEventListener("change", showMeshHint);
