@@ -9,6 +9,7 @@ that preset as well and prints both rankings of the settings, on scores computed
     python benchmarks/clinician_sweep.py                                  # SCI subject, clinician path
     python benchmarks/clinician_sweep.py --subject healthy:0.6 new --restarts --workers 2
     python benchmarks/clinician_sweep.py --compare preview --workers 2    # does the preview rank alike?
+    python benchmarks/clinician_sweep.py --derivatives compiled --skip-unregularised --workers 2   # the fast path
 
 Subjects: ``sci`` (the study's SCI subject, stored reference), ``healthy[:HIP_CAPACITY]`` (the study's healthy
 subject, stored reference, another hip capacity), ``new`` (80 kg, 1.80 m, male: no stored reference, so its
@@ -114,8 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare", default=None, choices=("preview", "clinician", "study"),
                     help="also sweep on this preset and compare the rankings")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--derivatives", default=None, choices=("expanded", "compiled", "auto"),
+                    help="the preset's unless given (SolveSettings.derivatives)")
+    ap.add_argument("--skip-unregularised", action="store_true", help="SolveSettings.skip_unregularised")
     a = ap.parse_args(argv)
-    settings = SolveSettings(preset=a.preset, **({"restarts": True} if a.restarts else {}))
+    changes = {"restarts": True} if a.restarts else {}
+    if a.derivatives:
+        changes["derivatives"] = a.derivatives
+    if a.skip_unregularised:
+        changes["skip_unregularised"] = True
+    settings = SolveSettings(preset=a.preset, **changes)
     for name, subject in a.subject:
         cache = Path(tempfile.mkdtemp(prefix="kafo-clinician-sweep-"))  # empty: every solve (and reference) counted
         result, wall = run(subject, a.ka, settings, a.workers, cache)

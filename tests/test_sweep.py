@@ -8,6 +8,7 @@ tests, which ask for the same predictions).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 from pydantic import ValidationError
@@ -19,8 +20,9 @@ from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
                               csv_rows, expand_grid, keep_best, measure_spread, needs_second_start, planned_predictions,
-                              other_locked_route, recommend, require_valid, restart_starts, second_start, spread_text,
-                              sweep)
+                              other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
+                              spread_text, sweep)
+from kafo_tuner.study.runners import PoolRunner
 from kafo_tuner.ocp.mesh import locked_start_mesh
 
 try:
@@ -591,3 +593,50 @@ def test_a_setting_stopped_unconverged_is_solved_again_from_the_locked_knee(smal
     timeless = lambda starts: [r.model_dump(exclude={"solve_time_s"}) for r in starts]  # noqa: E731
     assert timeless(resumed.settings[1].starts) == timeless(s30.starts)  # the same solves, solve times apart
     assert resumed.settings[1].measures == s30.measures
+
+
+class _Timed(PoolRunner):
+    """Two worker processes that note when each start was submitted and when it finished."""
+
+    def __init__(self) -> None:
+        super().__init__(2)
+        self.log: list[tuple[str, float, Any]] = []
+
+    def submit(self, payload, on_iteration=None):
+        fut = super().submit(payload, on_iteration)
+        name = "locked" if payload["knee"] is None else f"k_a={payload['knee']['k_a']:g}"
+        self.log.append((f"{name} via {payload['settings']['via_mesh']}", time.monotonic(), fut))
+        fut.add_done_callback(lambda f: setattr(f, "finished_at", time.monotonic()))
+        return fut
+
+
+@pytest.mark.slow  # real solves in two worker processes: slow tier
+@needs_engine
+def test_the_locked_knees_route_start_runs_beside_its_first_solve_and_is_solved_once(sci, tmp_path, monkeypatch):
+    # the route start exists on the clinician mesh only (dense_swing); here it is given a coarse route, and the
+    # sweep another tolerance, so that every solve is fresh
+    from kafo_tuner.study import restarts as restarts_module, sweep as sweep_module
+
+    for module in (sweep_module, restarts_module):
+        monkeypatch.setattr(module, "other_locked_route", lambda mesh: "coarse")
+    settings = RESTARTS.but(tolerance=2e-4)
+    runner, events = _Timed(), []
+    try:
+        result = sweep(sci, Device(), {"k_a": [30]}, settings=settings, store=ResultStore(tmp_path), runner=runner,
+                       progress=lambda e: events.append(e) if e.kind != "iteration" else None)
+    finally:
+        runner.close()
+    names = [name for name, _, _ in runner.log]
+    route = "locked via coarse"
+    assert names.count(route) == 1  # taken up by the restarts, not solved again
+    first, beside = runner.log[0], runner.log[names.index(route)]
+    assert first[0] == "locked via None" and names.index(route) == 1
+    assert beside[1] < first[2].finished_at  # submitted while the locked knee's first solve ran
+    base = result.baseline
+    starts = [r.start for r in base.starts]
+    assert starts[0] == "reference" and starts.count(route_start("coarse").label) == 1, starts
+    assert all(r.converged for r in base.starts) and sum(r.kept for r in base.starts) == 1
+    # one total from the first report, every solve counted once
+    total = planned_predictions(1, restarts=True, mesh=settings.mesh)
+    assert {e.total for e in events} == {total} and [e.done for e in events if e.kind == "finished"] == \
+        list(range(1, total + 1))

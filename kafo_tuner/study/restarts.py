@@ -54,6 +54,12 @@ def other_locked_route(mesh: str) -> str | None:
     return halved if halved is not None and halved != locked_start_mesh(mesh) else None
 
 
+def route_start(route: str) -> Start:
+    """The locked knee's further start from the reference through the mesh ``route`` (``other_locked_route``):
+    it needs no other solve, so a sweep starts it beside the locked knee's first solve."""
+    return Start(f"the reference through the {route} mesh", None, route)
+
+
 def restart_starts(label: str, params: Mapping[str, float], first_start: str,
                    solved: list[_Solved], finer_mesh: str | None = None, other_route: str | None = None) -> list[Start]:
     """The further starts of one prediction.
@@ -77,7 +83,7 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
             own = next((s.prediction for s in solved if s.label == label and s.converged), None)
             starts.append(Start(f"the {finer_mesh} mesh", own, finer_mesh))
         if other_route is not None:
-            starts.append(Start(f"the reference through the {other_route} mesh", None, other_route))
+            starts.append(route_start(other_route))
         return starts
     starts = [Start(s.label, s.prediction) for s in usable if s.label == BASELINE_LABEL]
     if near is not None:

@@ -37,7 +37,7 @@ from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from ..model.subject import Device, Subject
 # the grid, results, runners and restarts live in their own modules; their public names are kept here too
 from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best, kept_pool,  # noqa: F401
-                       measure_spread, needs_second_start, other_locked_route, planned_predictions, restart_starts,
+                       measure_spread, needs_second_start, other_locked_route, planned_predictions, restart_starts, route_start,
                        second_start, spread_text)
 from .sweep_grid import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, PARAMETERS, LegGrid,  # noqa: F401
                          PlannedSetting, SweepGrid, Thresholds, expand_grid, require_valid)
@@ -73,14 +73,22 @@ class _State:
 
 # ============================================================================ restarts (best of several starts)
 
+def _restart_payload(base_request: Mapping[str, Any], knee: dict[str, Any] | None, start: Start,
+                     marker: str | None) -> dict[str, Any]:
+    """What a worker solves for one further start of a prediction."""
+    return {**base_request, "knee": knee, "settings": {**base_request["settings"], "via_mesh": start.via_mesh},
+            "warm_start": start.prediction, "abort_marker": marker}
+
+
 def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, base_request: Mapping[str, Any],
                   marker: str | None, key_of: Callable[..., str], store: ResultStore,
                   emit: Callable[[SweepEvent], None], stopping: Callable[[], bool], poll: float | None,
-                  done: int) -> bool:
+                  done: int, early: Mapping[Any, str] | None = None) -> bool:
     """Solve every prediction of ``outcomes`` again from ``restart_starts``; keep each one's best (stored).
 
     Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
-    ``extra["spread"]``. Returns True if the sweep was stopped meanwhile.
+    ``extra["spread"]``. ``early``: the locked knee's starts already submitted beside its first solve (future ->
+    start label), taken up here instead of solved again. Returns True if the sweep was stopped meanwhile.
     """
     from ..ocp.problem import finer_mesh  # the solver's modules load only where a sweep solves
 
@@ -94,9 +102,8 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
             continue  # read back as the best of its starts
         params = _LOCKED_PARAMS if plan is None else plan.parameters
         for start in restart_starts(label, params, warm_label or "reference", state.solved, finer, route):
-            payload = {**base_request, "knee": None if knee is None else knee.model_dump(mode="json"),
-                       "settings": {**base_request["settings"], "via_mesh": start.via_mesh},
-                       "warm_start": start.prediction, "abort_marker": marker}
+            payload = _restart_payload(base_request, None if knee is None else knee.model_dump(mode="json"),
+                                       start, marker)
             tasks.append((label, start.label, payload))
     found: dict[str, list[StartRecord]] = {}
     dicts: dict[tuple[str, str], dict[str, Any]] = {}
@@ -109,13 +116,16 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
         return record
 
     pending = []
+    submitted = {start: fut for fut, start in (early or {}).items()}
     for label, start, payload in tasks:  # each restart's solve is stored: a sweep stopped here loses none
         stored = store.get_prediction_dict(key_of(payload["knee"], start=start))
-        if stored is not None:
+        if label == BASELINE_LABEL and start in submitted:
+            state.running[submitted.pop(start)] = (None, outcomes[label][1], start)
+        elif stored is not None:
             keep(label, start, stored, None)
         else:
             pending.append((label, start, payload))
-    total = done + len(pending)
+    total = done + len(pending) + len(state.running)
     while pending or state.running:
         while pending and len(state.running) < runner.capacity:
             label, start, payload = pending.pop(0)
@@ -381,23 +391,43 @@ def sweep(subject: Subject, device: Device | None = None,
                 continue
             finish(plan, key, outcome, False, warm_label)
 
+    early: dict[Any, str] = {}  # future -> start: the locked knee's starts that run beside its first solve
+
+    def launch_early() -> None:
+        """Start the locked knee's further start that needs no other solve (``route_start``) on a core its first
+        solve leaves idle; the restarts take it up. Not when the locked knee's best is stored already."""
+        route = other_locked_route(mesh)
+        if not restarts or route is None or runner.capacity < 2 or store.get_prediction_dict(key_of(None, True)):
+            return
+        start = route_start(route)
+        if store.get_prediction_dict(key_of(None, start=start.label)) is None:
+            name = f"{BASELINE_LABEL} from {start.label}"
+            emit(SweepEvent("started", done, total, name))
+            early[runner.submit(_restart_payload(base_request, None, start, marker),
+                                lambda it, info: emit(SweepEvent("iteration", done, total, name, iteration=it)))] \
+                = start.label
+
+    def busy() -> int:
+        return len(state.running) + sum(not fut.done() for fut in early)
+
     cancelled = False
     poll = None if should_stop is None else 1.0
     try:
         if not stopping():
             launch(None)
+            launch_early()
             while state.running and not cancelled:  # the baseline first: every setting starts from it
                 collect(poll)
                 cancelled = stopping()
             while (state.todo or state.running) and not cancelled:
-                while state.todo and len(state.running) < runner.capacity:
+                while state.todo and busy() < runner.capacity:
                     launch(state.pop_next())
                 if state.running:
                     collect(poll)
                 cancelled = stopping()
             if restarts and not cancelled:
                 cancelled = _run_restarts(outcomes, state, runner, base_request, marker, key_of, store, emit,
-                                          stopping, poll, done)
+                                          stopping, poll, done, early)
         else:
             cancelled = True
     finally:
