@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, Depends, HTTPException, Path as PathParam, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
 
 from kafo_tuner import __version__
 from kafo_tuner.gait.observed import ObservedGait
@@ -329,8 +330,9 @@ async def upload_recording(request: Request,
                                                       description="The file's name, for messages.")] = "trial.mot",
                            ) -> RecordingCreated:
     """Read the trial (422 saying what is wrong with the file) and keep it for sweep requests."""
-    try:
-        gait = ObservedGait.from_mot_bytes(await request.body(), name)
+    content = await request.body()
+    try:  # parsed off the event loop: a long file takes a while
+        gait = await run_in_threadpool(ObservedGait.from_mot_bytes, content, name)
     except ValueError as err:
         raise _refused((), str(err)) from None
     rec = gait.recording
