@@ -18,15 +18,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # minutes for a sweep: the coarse mesh, whole cycle; its motion between nodes fails the check (docs/mesh.md)
     "preview": {"mesh": "coarse"},
     # the mesh where halving moves no measure by more than 2 % (formulation 4; docs/mesh.md), half cycle, tight
-    # tolerance, every prediction from several starts: each measure's interval from the optima they reach. The
-    # compiled derivatives, with IPOPT regularising from the start where a solve starts from a solution: the SCI
-    # sweep in 2x less time, every setting at a lower optimum than CasADi's derivatives reached (docs/performance.md)
-    "clinician": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True,
-                  "derivatives": "auto", "skip_unregularised": True},
+    # tolerance, every prediction from several starts: each measure's interval from the optima they reach
+    "clinician": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
     # the same problem from one start per setting, as the published study solved it: faster, and intervals only
     # the +-2 % floor
-    "study": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "derivatives": "auto",
-              "skip_unregularised": True},
+    "study": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8},
 }
 
 
@@ -61,9 +57,7 @@ class SolveSettings(BaseModel):
         "CasADi's own derivatives, compiled node derivatives (needs a C compiler; faster on large meshes, another "
         "path) or 'auto' (compiled from 64 collocation points on)."))
     skip_unregularised: bool = Field(False, description=(
-        "With compiled derivatives, on a solve that starts from another solution: let IPOPT regularise the Hessian "
-        "from the start (fewer factorisations; from the reference it wandered). A compiled solve that stops "
-        "unconverged is solved again with CasADi's derivatives."))
+        "With compiled derivatives: let IPOPT regularise the Hessian from the start (fewer factorisations)."))
     linear_solver: Literal[LINEAR_SOLVERS] = Field("mumps", description=(  # type: ignore[valid-type]
         "IPOPT's linear solver: MUMPS, SPRAL (built in) or an HSL solver (needs the site's libhsl, KAFO_HSLLIB)."))
     ipopt_options: dict[str, float | int | str] = Field(default_factory=dict, description=(

@@ -26,7 +26,7 @@ from .refine import (OBJECTIVE_RISE_LIMIT, _halved_multipliers, _is_refinement, 
                      refinement_record)
 from .starts import _guess_of, _initial_guess, _warm_multipliers  # noqa: F401
 from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
-from ..ocp.solve import INFEASIBLE_STATUSES, ProgressFn, derivative_mode, solve_ocp
+from ..ocp.solve import ProgressFn, solve_ocp
 from ..model.subject import Device, Subject
 from ..ocp.active_bounds import active_bounds, bound_limited
 from ..ocp.formulation import DEFAULT_FORMULATION, Formulation
@@ -151,16 +151,8 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             # the start is the same trajectory (exact resampling): a small barrier keeps IPOPT near it.
             # Trapezoidal starts are interpolated, and there IPOPT's standard start did better.
             stage_options = dict(REFINE_START)
-    how = settings if warm_start is not None else settings.but(skip_unregularised=False)
-    out = solve_ocp(p.ocp, x0, how, progress=progress, options=stage_options, lam_g0=lam_g0, lam_x0=lam_x0, log=log)
-    fallback = None
-    compiled = derivative_mode(p.ocp, how.derivatives) == "compiled"
-    if compiled and not out.converged and out.status not in INFEASIBLE_STATUSES:  # the slower path, by itself
-        log(f"predict: not converged with the compiled derivatives ({out.status}, {out.iterations} iterations); "
-            "solving again from the same start with CasADi's")
-        fallback = out
-        out = solve_ocp(p.ocp, x0, how.but(derivatives="expanded", skip_unregularised=False), progress=progress,
-                        options=stage_options, lam_g0=lam_g0, lam_x0=lam_x0, log=log)
+    out = solve_ocp(p.ocp, x0, settings, progress=progress, options=stage_options, lam_g0=lam_g0, lam_x0=lam_x0,
+                    log=log)
     refined_from = warm_start if _is_refinement(warm_start, knee, settings) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
@@ -176,11 +168,6 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         other = retry if out is first else first
         result.iterations += other.iterations
         result.solve_time_s += other.solve_time_s
-    if fallback is not None:  # the compiled derivatives' unconverged solve is this prediction's work too
-        result.extra["compiled_attempt"] = {"status": fallback.status, "iterations": fallback.iterations,
-                                            "solve_time_s": fallback.solve_time_s}
-        result.iterations += fallback.iterations
-        result.solve_time_s += fallback.solve_time_s
     if refined_from is not None:
         result.extra["refinement"] = refinement_record(refined_from, first, retry, out)
         if result.extra["refinement"]["left_coarser_optimum"]:
