@@ -18,7 +18,7 @@ from prediction_checks import *  # noqa: F401,F403  (the physical checks, run on
 
 pytestmark = [pytest.mark.slow, pytest.mark.clinician]
 MESH = "dense_swing_fine"
-TIGHT = SolveSettings(mesh=MESH, symmetric=True, tolerance=1e-8)  # the clinician preset's
+TIGHT = SolveSettings(preset="study")  # the clinician preset from one start: dense_swing_fine, half cycle, 1e-8
 
 # Halving the mesh: the locked knee's optimum is brought back onto dense_swing (the mesh this one halves) and solved
 # there at 1e-8, so each run compares the two itself. The bound is the mesh study's for the knee settings of

@@ -37,8 +37,8 @@ from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from ..model.subject import Device, Subject
 # the grid, results, runners and restarts live in their own modules; their public names are kept here too
 from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best, kept_pool,  # noqa: F401
-                       measure_spread, needs_second_start, other_locked_route, planned_predictions, restart_starts, route_start,
-                       second_start, spread_text)
+                       measure_spread, needs_second_start, other_locked_route, planned_predictions, restart_starts,
+                       route_start, second_start, spread_text)
 from .sweep_grid import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, PARAMETERS, LegGrid,  # noqa: F401
                          PlannedSetting, SweepGrid, Thresholds, expand_grid, require_valid)
 from .sweep_results import (BASELINE_LABEL, Recommendation, SettingResult, SettingStatus, StartRecord,  # noqa: F401

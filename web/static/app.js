@@ -453,7 +453,7 @@ const MESH_HINTS = {
   fine: "Every interval halved: closer to the exact answer; four settings take about 13 minutes.",
   dense_support: "Left and right alike, finer while both feet and crutches are down, solved tightly from several starts; four settings take about 20 minutes.",
   dense_support_fine: "Left and right alike, twice as fine as thorough, solved tightly from several starts; its motion fails the check between the nodes, so it is a preview.",
-  dense_swing_fine: "The clinician path: left and right alike, with more intervals in the leg swings and after each strike, where a finer mesh changed no measure by more than 2 %; solved tightly from several starts; its predictions pass the check between the nodes; four settings take about 25 minutes on 2 cores."
+  dense_swing_fine: "The clinician path: left and right alike, with more intervals in the leg swings and after each strike, where a finer mesh changed no measure by more than 2 %; solved tightly from several starts; its predictions pass the check between the nodes; four settings take about 20 minutes on 2 cores."
 };
 
 function showMeshHint() { $("mesh-hint").textContent = MESH_HINTS[$("mesh").value] || ""; }
