@@ -10,10 +10,13 @@ that preset as well and prints both rankings of the settings, on scores computed
     python benchmarks/clinician_sweep.py --subject healthy:0.6 new --restarts --workers 2
     python benchmarks/clinician_sweep.py --compare preview --workers 2    # does the preview rank alike?
     python benchmarks/clinician_sweep.py --derivatives compiled --skip-unregularised --workers 2   # the fast path
+    python benchmarks/clinician_sweep.py --preset preview --restarts --workers 1 2 --dask   # 1 against 2, pool and Dask
 
 Subjects: ``sci`` (the study's SCI subject, stored reference), ``healthy[:HIP_CAPACITY]`` (the study's healthy
 subject, stored reference, another hip capacity), ``new`` (80 kg, 1.80 m, male: no stored reference, so its
-reference stage is part of the time). Run it alone on the machine: the figures are wall times.
+reference stage is part of the time). Several ``--workers`` counts are run one after the other, each from an empty
+cache; ``--dask`` runs each count on a Dask ``LocalCluster`` too (that many single-threaded worker processes, one
+prediction per task), as a lab's cluster would run it. Run it alone on the machine: the figures are wall times.
 """
 
 from __future__ import annotations
@@ -43,9 +46,17 @@ def subject_of(text: str) -> tuple[str, Subject]:
     return text, subject.model_copy(update={"hip_capacity": float(capacity)}) if capacity else subject
 
 
-def run(subject: Subject, grid: list[float], settings: SolveSettings, workers: int, cache: Path):
-    """One sweep from an empty cache; the result and its wall time."""
-    runner = make_runner(workers)
+def local_cluster(workers: int):
+    """A Dask cluster on this machine: ``workers`` processes of one thread each (a prediction per task)."""
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+
+
+def run(subject: Subject, grid: list[float], settings: SolveSettings, workers: int, cache: Path,
+        scheduler: str | None = None):
+    """One sweep from an empty cache (on the Dask ``scheduler`` if given); the result and its wall time."""
+    runner = make_runner(workers, scheduler)
     t0 = time.perf_counter()
 
     def progress(event) -> None:
@@ -114,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--restarts", action="store_true", help="several starts per setting (the study preset has them)")
     ap.add_argument("--compare", default=None, choices=("preview", "clinician", "study"),
                     help="also sweep on this preset and compare the rankings")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1], help="worker processes; several: one sweep each")
+    ap.add_argument("--dask", action="store_true", help="also run each count on a Dask LocalCluster of that size")
     ap.add_argument("--derivatives", default=None, choices=("expanded", "compiled", "auto"),
                     help="the preset's unless given (SolveSettings.derivatives)")
     ap.add_argument("--skip-unregularised", action="store_true", help="SolveSettings.skip_unregularised")
@@ -126,11 +138,18 @@ def main(argv: list[str] | None = None) -> int:
         changes["skip_unregularised"] = True
     settings = SolveSettings(preset=a.preset, **changes)
     for name, subject in a.subject:
-        cache = Path(tempfile.mkdtemp(prefix="kafo-clinician-sweep-"))  # empty: every solve (and reference) counted
-        result, wall = run(subject, a.ka, settings, a.workers, cache)
-        report(name, result, wall)
-        if a.compare:
-            other, other_wall = run(subject, a.ka, SolveSettings(preset=a.compare), a.workers, cache)
+        for workers in a.workers:
+            cache = Path(tempfile.mkdtemp(prefix="kafo-clinician-"))  # empty: every solve (and reference) counted
+            result, wall = run(subject, a.ka, settings, workers, cache)
+            report(f"{name}, {workers} worker(s)", result, wall)
+            if a.dask:
+                with local_cluster(workers) as cluster:
+                    on_dask, dask_wall = run(subject, a.ka, settings, workers,
+                                             Path(tempfile.mkdtemp(prefix="kafo-clinician-")), cluster.scheduler_address)
+                report(f"{name}, Dask LocalCluster of {workers}", on_dask, dask_wall)
+                print(f"same recommendation on Dask: {on_dask.recommendation.label == result.recommendation.label}")
+        if a.compare:  # beside the last count's sweep, sharing its cache (its reference)
+            other, other_wall = run(subject, a.ka, SolveSettings(preset=a.compare), a.workers[-1], cache)
             report(f"{name}, {a.compare}", other, other_wall)
             mine, theirs = open_scores(result), open_scores(other)
             order = sorted(mine, key=mine.get, reverse=True)
