@@ -191,7 +191,9 @@ def solve_moco(job_path: Path) -> dict:
     """Run the Moco side in its own process (OpenSim bundles another libcasadi) and read back its solution."""
     out = Path(job_path).with_name("moco_result.json")
     # its log (Moco's summary, IPOPT's iterations) goes to this process' stderr: progress while it runs
-    proc = subprocess.run([sys.executable, __file__, "--moco-child", str(job_path)], stdout=sys.stderr)
+    # in the job's folder: Moco writes its stop file ("delete_this_to_stop_optimization_*.txt") where it runs
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--moco-child", str(Path(job_path).resolve())],
+                          stdout=sys.stderr, cwd=Path(job_path).resolve().parent)
     if proc.returncode != 0 or not out.is_file():
         raise RuntimeError(f"the OpenSim process failed (exit code {proc.returncode}); its log is above")
     result = json.loads(out.read_text())
@@ -387,8 +389,10 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.moco_child:
         return _moco_child(a.moco_child)
-    if a.intervals < 2 or a.tol <= 0:
-        ap.error("--intervals must be at least 2 and --tol positive")
+    if a.intervals < 5 or a.tol <= 0:
+        # OpenSim splines the external loads through GCVSpline, which needs 6 or more nodes (with fewer it logs
+        # an error per column and its solver waits for ever)
+        ap.error("--intervals must be at least 5 and --tol positive")
     data = problem_data(a.intervals)
     results = []
     if a.only != "moco":
