@@ -105,9 +105,12 @@ def test_a_one_sided_bound_is_active_only_on_it(setting):
 def test_bound_limited_maps_bounds_to_the_measures_they_decide():
     active = [{"name": "cycle duration", "side": "upper"}, {"name": "q hip_flexion_l", "side": "lower"},
               {"name": "mid swing height foot_r (mid-swing toe)", "side": "lower"},
-              {"name": "swing height foot_l (mid-swing)", "side": "lower"}, {"name": "duration multiple support",
-                                                                            "side": "lower"}, {"name": "tau hip_flexion_r", "side": "upper"}]
+              {"name": "swing height foot_l (mid-swing heel)", "side": "lower"},
+              {"name": "swing height foot_l (mid-swing sole)", "side": "lower"}, {"name": "duration multiple support",
+                                                                                 "side": "lower"}, {"name": "tau hip_flexion_r", "side": "upper"}]
     assert bound_limited(active) == ["cadence_steps_per_min", "foot_clearance_m.right", "hip_flexion_rom_deg.left"]
+    forefoot = [{"name": "swing height foot_l (mid-swing forefoot)", "side": "lower"}]
+    assert bound_limited(forefoot) == ["foot_clearance_m.left"]
 
 
 def test_the_observed_walk_sets_the_templates_stride_cycle_and_hip_target(sci_model):
@@ -142,3 +145,20 @@ def test_formulation_refuses_unknown_terms_and_all_zero_weights():
     with pytest.raises(ValidationError, match="at least one"):
         Formulation(cost={"jerk": 0.0})
 
+
+
+def test_the_foot_rows_are_named_for_the_points_they_hold(setting, sci_model):
+    """The row an active-bound entry calls the toe is the toe's height; forefoot rows are the shoe's front units."""
+    from kafo_tuner.ocp.active_bounds import FOREFOOT_GROUPS, _foot_row_part
+
+    ocps, guess, _ = setting
+    ocp = ocps["integral"]
+    g = np.array(ca.Function("g", [ocp.x, ocp.p], [ocp.g])(ocp.pack(guess), ocp.p_value())).ravel()
+    blk = [b for b in ocp.row_blocks if b.label.endswith("swing height foot_r") and b.index == "node"][0]
+    parts = [_foot_row_part(ocp, blk, row) for row in range(blk.rows)]
+    units = sci_model.foot_unit_names("r")
+    assert parts.count("forefoot") == sum(sci_model.foot_unit_group(n) in FOREFOOT_GROUPS for n in units) > 0
+    toe_row, col = parts.index("toe"), 0
+    node = blk.at[col]
+    toe = np.asarray(sci_model.points_positions([sci_model.toe_name("r")], guess.q[[node]]))[0, 0, 1]
+    assert g[blk.start + col * blk.rows + toe_row] == pytest.approx(toe, abs=1e-9)

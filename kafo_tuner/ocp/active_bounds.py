@@ -20,6 +20,9 @@ _ROW_LABELS = ("speed", "cycle duration", "swing height", "mid swing height", "f
                "left crutch out")
 # box-bounded variable blocks reported per coordinate
 _VARIABLE_BLOCKS = ("q", "tau", "qd", "qdd", "jerk", "taud")
+# foot contact-unit groups at the front of the shoe (models/contact/foot_layout.json): with one of them on the
+# minimum swing height in mid-swing, the foot is as low as the formulation lets it go
+FOREFOOT_GROUPS = ("metatarsal", "toes")
 REL_TOL = 1e-4  # active: within this fraction of the bound's range (or 1e-7 absolute) of the bound
 
 
@@ -80,11 +83,18 @@ def active_bounds(ocp: CrutchOCP, x: np.ndarray, g: np.ndarray) -> list[dict[str
         for r in range(blk.start, blk.stop):
             for side in _sides(g[r], ocp.lbg[r], ocp.ubg[r]):
                 col, row = divmod(r - blk.start, blk.rows)
-                # a foot's height rows: its sole units, then the toe (the point clearance is measured at), the heel
-                toe = foot and row == blk.rows - 2
-                name = blk.label + ((" (mid-swing toe)" if toe else " (mid-swing)") if col in middle else "")
+                name = blk.label + (f" (mid-swing {_foot_row_part(ocp, blk, row)})" if col in middle else "")
                 note(name, side, g[r], ocp.lbg[r] if side == "lower" else ocp.ubg[r])
     return sorted(found.values(), key=lambda e: (e["name"], e["side"]))
+
+
+def _foot_row_part(ocp: CrutchOCP, blk, row: int) -> str:
+    """What a foot's swing-height row holds: its sole units (``forefoot`` for the shoe's front, ``sole`` for the
+    rest), then the toe (the point clearance is measured at), then the heel."""
+    units = ocp.model.foot_unit_names(blk.label.split()[-1][-1])
+    if row < len(units):
+        return "forefoot" if ocp.model.foot_unit_group(units[row]) in FOREFOOT_GROUPS else "sole"
+    return "toe" if row == len(units) else "heel"
 
 
 def _mid_swing_columns(ocp: CrutchOCP, blk, times: np.ndarray) -> set[int]:
@@ -114,9 +124,10 @@ def bound_limited(active: list[dict[str, Any]]) -> list[str]:
 
     Stride: its own bounds or the speed bound. Cadence: the cycle-duration or speed bound (a phase on its
     duration bound fixes a relative duration, not the cycle's). Hip flexion ROM: that hip's flexion range. Foot
-    clearance: that foot's toe on the minimum swing height in mid-swing (the heel there leaves the toe's height
-    free). Torque bounds (motor, hip capacity) are the patient's and the device's limits, reported
-    in ``active`` but not counted here: they are part of what the model predicts."""
+    clearance: that foot's toe, or a contact unit at the front of its shoe, on the minimum swing height in
+    mid-swing (the foot would go lower if the bound let it; a heel or midfoot unit there leaves the toe free).
+    Torque bounds (motor, hip capacity) are the patient's and the device's limits, reported in ``active`` but not
+    counted here: they are part of what the model predicts."""
     out: set[str] = set()
     for e in active:
         name = e["name"]
@@ -127,6 +138,6 @@ def bound_limited(active: list[dict[str, Any]]) -> list[str]:
         for side, s in (("right", "r"), ("left", "l")):
             if name == f"q hip_flexion_{s}":
                 out.add(f"hip_flexion_rom_deg.{side}")
-            if name.endswith(f"swing height foot_{s} (mid-swing toe)"):
+            if name.endswith((f"swing height foot_{s} (mid-swing toe)", f"swing height foot_{s} (mid-swing forefoot)")):
                 out.add(f"foot_clearance_m.{side}")
     return sorted(out)
