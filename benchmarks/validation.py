@@ -24,6 +24,8 @@ from pathlib import Path
 
 from kafo_tuner import SolveSettings, Subject
 from kafo_tuner.gait.observed import STUDY_SCI_GAIT, ObservedGait
+from kafo_tuner.ocp.formulation import Formulation
+from kafo_tuner.ocp.problem import DEFAULT_COST
 from kafo_tuner.study.results_store import ResultStore
 from kafo_tuner.study.sweep import make_runner, sweep
 
@@ -81,14 +83,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--subject", nargs=3, default=None, metavar=("MASS", "HEIGHT", "SEX"),
                     help="another subject, with a typical observed gait (the qualitative check)")
     ap.add_argument("--json", default=None, help="write the sweep result here")
+    ap.add_argument("--cost", action="append", default=[], metavar="TERM=WEIGHT",
+                    help="a cost term's weight on top of the default formulation's (repeatable; 0 drops it)")
     a = ap.parse_args(argv)
     if a.subject:
         subject, observed = Subject(mass_kg=float(a.subject[0]), height_m=float(a.subject[1]), sex=a.subject[2]), None
     else:
         subject, observed = Subject(mass_kg=72.0, height_m=1.72, sex="male"), STUDY_SCI_GAIT
     try:
-        settings = SolveSettings(mesh=a.mesh, symmetric=not a.no_symmetric, tolerance=a.tol,
+        settings = SolveSettings(preset="clinician", mesh=a.mesh, symmetric=not a.no_symmetric, tolerance=a.tol,
                                  restarts=not a.no_restarts)
+        weights = {term: float(w) for term, _, w in (c.partition("=") for c in a.cost)}
+        formulation = Formulation(cost={k: v for k, v in {**DEFAULT_COST, **weights}.items() if v > 0})
     except ValueError as err:
         ap.error(str(err))
     cache = a.cache_dir or tempfile.mkdtemp(prefix="kafo-validation-")
@@ -102,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         result = sweep(subject, grid={"k_a": a.ka}, settings=settings, runner=runner, store=ResultStore(Path(cache)),
-                       progress=progress, observed=observed)
+                       progress=progress, observed=observed, formulation=formulation)
     finally:
         runner.close()
     wall = time.perf_counter() - t0
@@ -110,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         Path(a.json).write_text(json.dumps(result.model_dump(mode="json"), indent=1))
     print(f"\n# {subject.sex}, {subject.mass_kg:g} kg, {subject.height_m:g} m; observed: "
           f"{(observed or ObservedGait(source='typical gait')).source}; mesh {a.mesh}"
-          f"{'' if a.no_symmetric else ', symmetric'}, tol {a.tol:g}; wall {wall:.0f} s "
+          f"{'' if a.no_symmetric else ', symmetric'}, tol {a.tol:g}; cost {formulation.cost}; wall {wall:.0f} s "
           f"({time.strftime('%Y-%m-%d')})\n")
     head = "| | stride m | cadence /min | clearance R cm | clearance L cm | hip ROM R deg | hip ROM L deg |"
     print(head + "\n|---|---|---|---|---|---|---|")

@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from kafo_tuner import KneeTrajectory
 from kafo_tuner.ocp import derivatives as D
 from kafo_tuner.ocp import solve
-from kafo_tuner.ocp.problem import CrutchOCP, ProblemSpec, build_mesh, default_bounds
+from kafo_tuner.ocp.problem import STUDY_COST, CrutchOCP, ProblemSpec, build_mesh, default_bounds
 from kafo_tuner.gait.patterns import load_pattern
 from kafo_tuner.ocp.settings import SolveSettings
 
@@ -35,8 +35,9 @@ def cache(tmp_path_factory):
 def _problem(model, collocation: str) -> CrutchOCP:
     knee = KneeTrajectory(k_a=30)
     mesh = build_mesh(load_pattern("four_point_alternating"), 4.0, knee, "coarse")
+    cost = {**STUDY_COST, "trip_risk": 1.0}  # a term on node outputs (heights) and free durations as well
     return CrutchOCP(model, ProblemSpec(mesh, knee, default_bounds(model, 34.0), 0.1, 0.4, symmetric=True,
-                                        collocation=collocation))
+                                        collocation=collocation, cost=cost))
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +92,9 @@ def test_assembled_derivatives_equal_casadis(sci_model, library, collocation):
 
 
 def test_same_ipopt_iterations_as_casadis_derivatives(library):
-    """Both routes give IPOPT the same numbers to round-off, so its first iterations are the same."""
+    """Both routes give IPOPT the same numbers to round-off, so its first iterations are the same; a compiled solve
+    that stops unconverged (here at the cap) is solved again with CasADi's derivatives from the same start, so
+    that second solve repeats the expanded route's iterates."""
     import importlib
 
     from kafo_tuner import Subject
@@ -104,9 +107,15 @@ def test_same_ipopt_iterations_as_casadis_derivatives(library):
         settings = SolveSettings(mesh="coarse", symmetric=True, max_iterations=25, derivatives=mode)
         p = predict_module.predict(subject, settings=settings,
                                    progress=lambda it, info: objectives.append(info["objective"]))
-        runs[mode] = (p.iterations, objectives)
-    assert runs["compiled"][0] == runs["expanded"][0] == 25
-    np.testing.assert_allclose(runs["compiled"][1], runs["expanded"][1], rtol=1e-9)
+        runs[mode] = (p, objectives)
+    expanded, compiled = runs["expanded"], runs["compiled"]
+    assert expanded[0].iterations == 25 and "compiled_attempt" not in expanded[0].extra
+    assert compiled[0].extra["compiled_attempt"]["iterations"] == 25 and compiled[0].iterations == 50
+    assert not compiled[0].converged
+    n = len(expanded[1])
+    assert len(compiled[1]) == 2 * n
+    np.testing.assert_allclose(compiled[1][:n], expanded[1], rtol=1e-9)
+    np.testing.assert_allclose(compiled[1][n:], expanded[1], rtol=1e-12)
 
 
 def test_constant_rate_midpoints_are_left_to_casadi(sci_model, library):

@@ -162,3 +162,39 @@ def test_the_foot_rows_are_named_for_the_points_they_hold(setting, sci_model):
     node = blk.at[col]
     toe = np.asarray(sci_model.points_positions([sci_model.toe_name("r")], guess.q[[node]]))[0, 0, 1]
     assert g[blk.start + col * blk.rows + toe_row] == pytest.approx(toe, abs=1e-9)
+
+
+def test_the_trip_risk_is_the_quadrature_of_the_shoe_fronts_heights(setting, sci_model):
+    """The trip-risk term equals exp(-height / h0) over the front of each swinging shoe (Pinocchio's point heights),
+    weighted by sin^2 of the swing fraction and integrated by the trapezoidal rule over the node times."""
+    from kafo_tuner.ocp.problem import FOREFOOT_GROUPS, TRIP_RISK_HEIGHT_M
+
+    base, guess, targets = setting
+    spec = base["integral"].spec
+    ocp = CrutchOCP(sci_model, ProblemSpec(spec.mesh, None, spec.bounds, targets.speed_m_s, targets.stride_m,
+                                           cost={"trip_risk": 1.0}, cycle_bounds_s=spec.cycle_bounds_s))
+    x = ocp.pack(guess)
+    sol = ocp.unpack(x)
+    t = ocp.mesh.node_times(sol.durations)
+    integrand = np.zeros(len(t))
+    for side in ("r", "l"):
+        names = [n for n in sci_model.foot_unit_names(side) if sci_model.foot_unit_group(n) in FOREFOOT_GROUPS]
+        names.append(sci_model.toe_name(side))
+        heights = np.asarray(sci_model.points_positions(names, sol.q))[:, :, 1]  # nodes x points
+        risk = np.exp(-heights / TRIP_RISK_HEIGHT_M).sum(axis=1)
+        on = ocp.mesh.node_stance(f"foot_{side}")[:len(t)]
+        k = 0
+        while k < len(t) - 1:
+            if on[k]:
+                k += 1
+                continue
+            j = k
+            while j < len(t) - 1 and not on[j]:
+                j += 1
+            frac = (t[k:j] - t[k]) / (t[j] - t[k])
+            integrand[k:j] += np.sin(np.pi * frac) ** 2 * risk[k:j]
+            k = j
+    assert integrand.max() > 0  # a foot swings on this mesh
+    integrand[-1] = integrand[0]  # node N is node 0 (periodicity), as the problem folds it
+    expected = np.trapezoid(integrand, t) / t[-1]  # term_values: the cycle mean
+    assert ocp.term_values(x)["trip_risk"] == pytest.approx(expected, rel=1e-9)

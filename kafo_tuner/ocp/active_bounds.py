@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..gait.measures import SWING_EDGE_FRACTION
-from .problem import CrutchOCP
+from .problem import FOREFOOT_GROUPS, CrutchOCP
 
 # inequality rows (``RowBlock.label`` prefixes) whose activity says something about the gait; the tolerance
 # bands of the dynamics, contact and slip constraints are active by design and are left out
@@ -20,9 +20,8 @@ _ROW_LABELS = ("speed", "cycle duration", "swing height", "mid swing height", "f
                "left crutch out")
 # box-bounded variable blocks reported per coordinate
 _VARIABLE_BLOCKS = ("q", "tau", "qd", "qdd", "jerk", "taud")
-# foot contact-unit groups at the front of the shoe (models/contact/foot_layout.json): with one of them on the
-# minimum swing height in mid-swing, the foot is as low as the formulation lets it go
-FOREFOOT_GROUPS = ("metatarsal", "toes")
+# with a FOREFOOT_GROUPS unit (models/contact/foot_layout.json) on the minimum swing height in mid-swing, the foot
+# is as low as the formulation lets it go
 REL_TOL = 1e-4  # active: within this fraction of the bound's range (or 1e-7 absolute) of the bound
 
 

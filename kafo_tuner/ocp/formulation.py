@@ -2,8 +2,9 @@
 normalised, and how far the gait's timing may move from the patient's locked-knee walk.
 
 The default is the study's (seed 004, Eq. 2 and Methods): the integral over the cycle of lumbar power,
-segment angular momentum and knee motor torque, plus 0.01 x (jerk + torque change); cycle duration, stride
-and relative phase durations free within the observed walk's values +- a tolerance.
+segment angular momentum and knee motor torque, plus 0.01 x (jerk + torque change), with its tracking terms and
+a trip-risk term of ours (docs/method.md); cycle duration, stride and relative phase durations free within the
+observed walk's values +- a tolerance.
 """
 
 from __future__ import annotations

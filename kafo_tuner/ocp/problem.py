@@ -46,15 +46,21 @@ HIPS = ("hip_flexion_r", "hip_adduction_r", "hip_rotation_r", "hip_flexion_l", "
 LUMBAR = ("lumbar_extension", "lumbar_bending", "lumbar_rotation")
 
 COST_TERMS = ("angular_momentum", "lumbar_power", "joint_power", "knee_torque",
-              "jerk", "torque_change", "track_torques", "track_upper_limbs", "track_all")
+              "jerk", "torque_change", "track_torques", "track_upper_limbs", "track_all", "trip_risk")
+# trip risk (``CrutchOCP._trip_risk``): the front of a swinging shoe near the floor, exp(-height / this), m
+TRIP_RISK_HEIGHT_M = 0.01
+FOREFOOT_GROUPS = ("metatarsal", "toes")  # foot contact-unit groups at the front of the shoe (foot_layout.json)
 # the study's chosen function (seed 004, Results): lumbar power, angular momentum, knee torque, 0.01 regularisation
 STUDY_COST = {"lumbar_power": 1.0, "angular_momentum": 1.0, "knee_torque": 1.0, "jerk": 0.01, "torque_change": 0.01}
 # the default adds the study's tracking terms (Table 1, J_track: hip-flexion and lumbar torques, upper-limb angles
 # against the patient's reference), weighted so that they are of the effort terms' size at the solution. Measured
 # on the study's SCI subject, locked knee, coarse mesh (docs/performance.md): without them hip ROM shrank to 12 deg
 # with stride and speed on their lower bounds; at 0.1, 1 and 10 stride stayed on (or 0.5 % above) its lower
-# bound; at 100, stride and cadence inside their bounds, hip ROM 32 deg, tracking 21 % of the objective
-DEFAULT_COST = {**STUDY_COST, "track_torques": 100.0, "track_upper_limbs": 100.0}
+# bound; at 100, stride and cadence inside their bounds, hip ROM 32 deg, tracking 21 % of the objective;
+# and trip risk (the front of the swinging shoe near the floor) at weight 1, of the effort terms' size at the
+# patient's reference: without it the shoe's front sat on the 2 mm minimum swing height in mid-swing from k_a 30 deg,
+# so the bound, not the model, decided clearance (clinician path, 2026-12-22, docs/validation.md)
+DEFAULT_COST = {**STUDY_COST, "track_torques": 100.0, "track_upper_limbs": 100.0, "trip_risk": 1.0}
 # how the cost integral is normalised: "integral" (the study's Eq. 2), "per_distance" (integral / stride),
 # "mean" (integral / the free cycle duration); each also divided by a constant so the objective is order one
 COST_MODES = ("integral", "per_distance", "mean")
@@ -579,11 +585,11 @@ class CrutchOCP:
         w_node = 0.5 * (ca.horzcat(h, 0) + ca.horzcat(0, h))  # 1 x (N+1) trapezoid weights
         # node N folds onto node 0 (for a half cycle, onto its mirror image: every term is mirror-invariant)
         w_node = w_node[:, :N] + ca.horzcat(w_node[:, N], ca.MX.zeros(1, N - 1))
-        nodes = {"costs": costs, "Q": self.Q[:, :N], "tau": self.phys["tau"][:, :N], "jerk": self.phys["jerk"][:, :N],
+        nodes = {"costs": costs, "trip": self._trip_risk(h), "Q": self.Q[:, :N], "tau": self.phys["tau"][:, :N], "jerk": self.phys["jerk"][:, :N],
                  "taud": self.phys["taud"][:, :N], "q_track": self.p_qtrack[:, :N], "tau_track": self.p_tautrack[:, :N]}
         if mid_costs is not None:
             m = self.mphys
-            mids = {"costs": mid_costs, "Q": self.Qm, "tau": m["tau"], "jerk": m["jerk"], "taud": m["taud"],
+            mids = {"costs": mid_costs, "trip": 0.5 * (nodes["trip"] + ca.horzcat(nodes["trip"][:, 1:], 0)), "Q": self.Qm, "tau": m["tau"], "jerk": m["jerk"], "taud": m["taud"],
                     "q_track": 0.5 * (self.p_qtrack[:, :N] + self.p_qtrack[:, 1:]),
                     "tau_track": 0.5 * (self.p_tautrack[:, :N] + self.p_tautrack[:, 1:])}
         parts = {}
@@ -604,6 +610,34 @@ class CrutchOCP:
         self.term_scales = {t: 1.0 for t in parts}
         f = sum((self.p_weight[i] * parts[t] / self.p_scale[i] for i, t in enumerate(parts)), ca.MX(0)) / self.normaliser
         return f, parts
+
+    def _trip_risk(self, h: ca.MX) -> ca.MX:
+        """Trip risk at nodes 0..N-1 (1 x N): for each swinging foot, the sum over the front of its shoe (forefoot
+        units and toe) of exp(-height / ``TRIP_RISK_HEIGHT_M``), weighted by sin^2 of the node's fraction of its
+        swing, so that it counts in mid-swing (where clearance is measured) and not where the foot leaves or meets
+        the ground. A patient who fears catching the toe keeps a margin this term prices against effort."""
+        N = self.N
+        total = ca.MX.zeros(1, N)
+        for out_i, side in ((3, "r"), (4, "l")):
+            units = self.model.foot_unit_names(side)
+            rows = [i for i, n in enumerate(units) if self.model.foot_unit_group(n) in FOREFOOT_GROUPS] + [len(units)]
+            risk = ca.sum1(ca.exp(-self.node_out[out_i][rows, :] / TRIP_RISK_HEIGHT_M))
+            on = self.node_stance[f"foot_{side}"][:N]
+            k = 0
+            while k < N:  # swing runs: intervals k..j-1 off the ground, nodes k..j
+                if on[k]:
+                    k += 1
+                    continue
+                j = k
+                while j < N and not on[j]:
+                    j += 1
+                since = [ca.MX(0)]  # time from the swing's first node (a running sum: no call to a CasADi Function,
+                for m in range(k, j):  # which the compiled derivatives could not see through)
+                    since.append(since[-1] + h[:, m])
+                weight = ca.sin(np.pi * ca.horzcat(*since[:-1]) / since[-1]) ** 2
+                total[:, k:j] = total[:, k:j] + weight * risk[:, k:j]
+                k = j
+        return total
 
     @property
     def normaliser(self) -> ca.MX:
@@ -626,6 +660,8 @@ class CrutchOCP:
             norm = {"angular_momentum": (0.02 * mass_scale) ** 2 / 9.81, "lumbar_power": (0.01 * mass_scale) ** 2,
                     "joint_power": (0.05 * mass_scale) ** 2, "knee_torque": 25.0 ** 2}[term]
             return at["costs"][self.nodes.cost_index[term], :], norm
+        if term == "trip_risk":
+            return at["trip"], 1.0
         if term == "jerk":
             return ca.sum1((at["jerk"] / ca.DM(self.var_scale["jerk"])) ** 2), float(len(self.free))
         if term == "torque_change":

@@ -18,11 +18,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # minutes for a sweep: the coarse mesh, whole cycle; its motion between nodes fails the check (docs/mesh.md)
     "preview": {"mesh": "coarse"},
     # the mesh where halving moves no measure by more than 2 % (formulation 4; docs/mesh.md), half cycle, tight
-    # tolerance, every prediction from several starts: each measure's interval from the optima they reach
-    "clinician": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True},
+    # tolerance, every prediction from several starts: each measure's interval from the optima they reach;
+    # compiled node derivatives (CasADi's own where they stop unconverged): the sweep in 628 s against 999-1,173 s,
+    # at the same optima and recommendation (2026-12-22, docs/performance.md)
+    "clinician": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "restarts": True,
+                  "derivatives": "compiled"},
     # the same problem from one start per setting, as the published study solved it: faster, and intervals only
     # the +-2 % floor
-    "study": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8},
+    "study": {"mesh": "dense_swing_fine", "symmetric": True, "tolerance": 1e-8, "derivatives": "compiled"},
 }
 
 
@@ -55,7 +58,8 @@ class SolveSettings(BaseModel):
         "measure the interval over the starts (about three times the work)."))
     derivatives: Literal["expanded", "compiled", "auto"] = Field("expanded", description=(
         "CasADi's own derivatives, compiled node derivatives (needs a C compiler; faster on large meshes, another "
-        "path) or 'auto' (compiled from 64 collocation points on)."))
+        "path; the clinician and study presets' choice) or 'auto' (compiled from 64 collocation points on). A "
+        "compiled solve that stops unconverged is solved again with CasADi's own."))
     skip_unregularised: bool = Field(False, description=(
         "With compiled derivatives: let IPOPT regularise the Hessian from the start (fewer factorisations)."))
     linear_solver: Literal[LINEAR_SOLVERS] = Field("mumps", description=(  # type: ignore[valid-type]

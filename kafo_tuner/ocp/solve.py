@@ -68,6 +68,7 @@ class SolveOutcome:
     objective: float
     max_violation: float
     g: np.ndarray | None = None  # constraint values at x
+    derivatives: str = "expanded"  # whose derivatives IPOPT used: "compiled" node derivatives or CasADi's own
 
 
 class _IterationReporter(ca.Callback):
@@ -169,9 +170,10 @@ def linear_solver_options(name: str = "mumps") -> dict:
 # "auto" compiles the node derivatives from this many collocation points on (dense_support_fine, half cycle: 72).
 # There the gradient, Jacobian and Hessian take 0.07 s per iteration against 0.18 s, and the solver builds in 3 s
 # instead of 50 s, once the model's library is compiled (94 s at -O1, then cached on disk; benchmarks/derivatives.py).
-# The default (SolveSettings.derivatives) stays CasADi's own: the derivatives agree to round-off, but that changes
-# IPOPT's path, and on the converged mesh's sweep the compiled path left k_a = 40 deg unconverged after 1,500
-# iterations where CasADi's converged in 83 (docs/performance.md). The staged routes were tuned on CasADi's paths.
+# The field's default stays CasADi's own; the clinician and study presets take the compiled ones (settings.PRESETS),
+# and a compiled solve that stops unconverged is solved again with CasADi's (study.predict): the derivatives agree
+# to round-off but the paths differ, and formulation 3's k_a = 40 deg stopped unconverged after 1,500 iterations
+# where CasADi's converged in 83 (docs/performance.md).
 COMPILED_MIN_POINTS = 64
 
 
@@ -222,6 +224,7 @@ def _compiled_derivatives(ocp: CrutchOCP, log: Callable[[str], None]) -> dict[st
 
 
 _SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter", bool]] = {}
+_COMPILED: set[str] = set()  # structures whose cached derivatives are compiled ones
 _DERIVATIVES: dict[str, dict[str, ca.Function]] = {}
 _MAX_CACHED = 8
 # CasADi's names for the derivative functions an IPOPT solver generates, by the nlpsol option taking them
@@ -266,6 +269,8 @@ def _solver(ocp: CrutchOCP, opts: dict, settings: SolveSettings,
             # CasADi's own (expanded) unless compiled ones were given: the next solver of this structure reuses them
             _DERIVATIVES[structure] = derivatives or {opt: solver.get_function(name)
                                                       for opt, name in _DERIVATIVE_FUNCTIONS.items()}
+            if derivatives is not None:
+                _COMPILED.add(structure)
         _SOLVERS[key] = (solver, reporter, free)
     return _SOLVERS[key]
 
@@ -292,6 +297,8 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, settings: SolveSettings | None = N
     opts.update(options or {})
     opts["expand"] = True
     solver, reporter, free = _solver(ocp, opts, settings, log)
+    compiled = derivative_mode(ocp, settings.derivatives) == "compiled" \
+        and ocp.structure_key() + "compiled" in _COMPILED
     reporter.start(progress)
     t0 = time.perf_counter()
     args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
@@ -313,4 +320,4 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, settings: SolveSettings | None = N
     status = stats.get("return_status", "unknown")
     converged = bool(stats.get("success", False)) and status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     return SolveOutcome(x, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel()[:n], converged, status, int(stats.get("iter_count", -1)),
-                        elapsed, float(sol["f"]), viol, g)
+                        elapsed, float(sol["f"]), viol, g, "compiled" if compiled else "expanded")

@@ -26,7 +26,7 @@ from .refine import (OBJECTIVE_RISE_LIMIT, _halved_multipliers, _is_refinement, 
                      refinement_record)
 from .starts import _guess_of, _initial_guess, _warm_multipliers  # noqa: F401
 from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
-from ..ocp.solve import ProgressFn, solve_ocp
+from ..ocp.solve import INFEASIBLE_STATUSES, ProgressFn, solve_ocp
 from ..model.subject import Device, Subject
 from ..ocp.active_bounds import active_bounds, bound_limited
 from ..ocp.formulation import DEFAULT_FORMULATION, Formulation
@@ -153,6 +153,13 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
             stage_options = dict(REFINE_START)
     out = solve_ocp(p.ocp, x0, settings, progress=progress, options=stage_options, lam_g0=lam_g0, lam_x0=lam_x0,
                     log=log)
+    fast = None
+    if out.derivatives == "compiled" and not out.converged and out.status not in INFEASIBLE_STATUSES:
+        # the compiled derivatives agree with CasADi's to round-off but take another path: where theirs stops
+        # unconverged, CasADi's from the same start is the fallback (formulation 3: 1,500 iterations against 83)
+        log(f"predict: stopped unconverged with compiled derivatives ({out.status}); again with CasADi's own")
+        fast, out = out, solve_ocp(p.ocp, x0, settings.but(derivatives="expanded", skip_unregularised=False),
+                                   progress=progress, options=stage_options, lam_g0=lam_g0, lam_x0=lam_x0, log=log)
     refined_from = warm_start if _is_refinement(warm_start, knee, settings) else None
     retry = None
     if refined_from is not None and out.converged and _objective_rise(refined_from, out.objective) > OBJECTIVE_RISE_LIMIT:
@@ -168,6 +175,11 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
         other = retry if out is first else first
         result.iterations += other.iterations
         result.solve_time_s += other.solve_time_s
+    if fast is not None:
+        result.extra["compiled_attempt"] = {"status": fast.status, "iterations": fast.iterations,
+                                            "solve_time_s": fast.solve_time_s}
+        result.iterations += fast.iterations
+        result.solve_time_s += fast.solve_time_s
     if refined_from is not None:
         result.extra["refinement"] = refinement_record(refined_from, first, retry, out)
         if result.extra["refinement"]["left_coarser_optimum"]:
