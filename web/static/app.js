@@ -98,10 +98,11 @@ function buildRequest() {
   const mesh = val("mesh");
   // thorough: the mesh study's configuration (dense-support mesh, half cycle mirrored, IPOPT tolerance 1e-8), each
   // prediction the best of several starts; dense_support_fine: that mesh halved; clinician: the mesh-converged one
-  // (more intervals in the leg swings and after strikes), several starts each
+  // (more intervals in the leg swings and after strikes), several starts each, compiled derivatives: the API's
+  // clinician preset
   const ACCURATE = { dense_support: { symmetric: true, tolerance: 1e-8, restarts: true },
                      dense_support_fine: { symmetric: true, tolerance: 1e-8, restarts: true },
-                     dense_swing_fine: { symmetric: true, tolerance: 1e-8, restarts: true } };
+                     dense_swing_fine: { symmetric: true, tolerance: 1e-8, restarts: true, derivatives: "compiled" } };
   const accurate = ACCURATE[mesh] || {};
   const observed = observedWalk(errors);
   return { body: { subject, device, grid, pattern: val("pattern"), settings: { mesh, ...accurate },
