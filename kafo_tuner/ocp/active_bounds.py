@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..gait.measures import SWING_EDGE_FRACTION
+from .mesh import swing_runs
 from .problem import FOREFOOT_GROUPS, CrutchOCP
 
 # inequality rows (``RowBlock.label`` prefixes) whose activity says something about the gait; the tolerance
@@ -103,18 +104,10 @@ def _mid_swing_columns(ocp: CrutchOCP, blk, times: np.ndarray) -> set[int]:
     on = ocp.spec.mesh.node_stance(contact)[:ocp.N + 1]
     t_col = [times[k] if blk.index == "node" else 0.5 * (times[k] + times[k + 1]) for k in blk.at]
     out = set()
-    k = 0
-    while k < ocp.N:  # swing runs: intervals off the ground
-        if on[k]:
-            k += 1
-            continue
-        j = k
-        while j < ocp.N and not on[j]:
-            j += 1
+    for k, j in swing_runs(on, ocp.N):
         t_a, t_b = times[k], times[j]
         lo, hi = t_a + SWING_EDGE_FRACTION * (t_b - t_a), t_b - SWING_EDGE_FRACTION * (t_b - t_a)
         out |= {c for c, t in enumerate(t_col) if lo <= t <= hi}
-        k = j
     return out
 
 

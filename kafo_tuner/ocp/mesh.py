@@ -201,6 +201,22 @@ def prescribed_knee_midpoints(mesh: Mesh, knee: KneeSetting) -> dict[str, np.nda
     return out
 
 
+def swing_runs(on: Sequence[bool], n: int) -> list[tuple[int, int]]:
+    """Each run of intervals 0..n-1 off the ground (``on[k]``: interval k's stance) as (first, end): intervals
+    first..end-1, nodes first..end. A run is not joined across the end of the span."""
+    runs, k = [], 0
+    while k < n:
+        if on[k]:
+            k += 1
+            continue
+        j = k
+        while j < n and not on[j]:
+            j += 1
+        runs.append((k, j))
+        k = j
+    return runs
+
+
 def _stance_runs(on: np.ndarray) -> list[list[int]]:
     """Runs of consecutive stance nodes of a periodic schedule (node N is node 0), each in time order."""
     n = len(on)

@@ -34,7 +34,7 @@ from ..model.dynamics import symbolic_model
 from ..gait.interpolation import hermite
 from ..gait.knee import KneeSetting
 from .mesh import (KNEES, MESH_SIZES, Mesh, MeshSegment, _stance_runs, add_study_mesh, build_mesh,  # noqa: F401
-                   coarser_mesh, finer_mesh, prescribed_knee_midpoints, prescribed_knees)
+                   coarser_mesh, finer_mesh, prescribed_knee_midpoints, prescribed_knees, swing_runs)
 from .mirror import coordinate_mirror, grf_mirror, half_cycle_nodes, mirrored_name
 from ..model.crutch_model import CrutchModel, point_wrench
 from ..gait.patterns import CONTACTS
@@ -622,21 +622,12 @@ class CrutchOCP:
             units = self.model.foot_unit_names(side)
             rows = [i for i, n in enumerate(units) if self.model.foot_unit_group(n) in FOREFOOT_GROUPS] + [len(units)]
             risk = ca.sum1(ca.exp(-self.node_out[out_i][rows, :] / TRIP_RISK_HEIGHT_M))
-            on = self.node_stance[f"foot_{side}"][:N]
-            k = 0
-            while k < N:  # swing runs: intervals k..j-1 off the ground, nodes k..j
-                if on[k]:
-                    k += 1
-                    continue
-                j = k
-                while j < N and not on[j]:
-                    j += 1
+            for k, j in swing_runs(self.node_stance[f"foot_{side}"], N):
                 since = [ca.MX(0)]  # time from the swing's first node (a running sum: no call to a CasADi Function,
                 for m in range(k, j):  # which the compiled derivatives could not see through)
                     since.append(since[-1] + h[:, m])
                 weight = ca.sin(np.pi * ca.horzcat(*since[:-1]) / since[-1]) ** 2
                 total[:, k:j] = total[:, k:j] + weight * risk[:, k:j]
-                k = j
         return total
 
     @property
