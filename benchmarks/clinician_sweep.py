@@ -82,6 +82,20 @@ def open_scores(result) -> dict[str, float]:
             for s in result.settings if s.measures is not None and s.converged}
 
 
+def _start_text(r) -> str:
+    """One start of a setting: where from, status, objective, iterations and time, and whether it was kept or
+    failed the check."""
+    parts = [f"{r.start}: {r.status}"]
+    if r.objective is not None:
+        parts.append(f"{r.objective:.5g}")
+    parts.append(f"{r.iterations or 0} it, {r.solve_time_s or 0:.0f} s")
+    if r.kept:
+        parts.append("kept")
+    elif r.converged and r.usable is False:
+        parts.append("fails the check")
+    return ", ".join(parts)
+
+
 def report(name: str, result, wall: float) -> None:
     """Wall time, solves, iterations and where they went, and the recommendation."""
     rows = [result.baseline, *result.settings]
@@ -92,10 +106,10 @@ def report(name: str, result, wall: float) -> None:
     print(f"\n## {name}: {result.solve_settings.describe()} ({time.strftime('%Y-%m-%d')})")
     print(f"wall {wall:.0f} s; {solves} solves (a staged prediction counts once), {iterations} IPOPT iterations, "
           f"{solve_s:.0f} s in IPOPT, {solve_s / max(iterations, 1):.2f} s per iteration")
-    print("| setting | status | iterations | solve s | starts (status, objective) |\n|---|---|---|---|---|")
+    print("| setting | status | iterations | solve s | starts (status, objective, iterations, time) |\n"
+          "|---|---|---|---|---|")
     for s in rows:
-        starts = "; ".join(f"{r.start}: {r.status}, {r.objective:.5g}" if r.objective is not None
-                           else f"{r.start}: {r.status}" for r in s.starts) or "-"
+        starts = "; ".join(_start_text(r) for r in s.starts) or "-"
         print(f"| {s.label} | {s.status} | {s.iterations} | {s.solve_time_s or 0:.0f} | {starts} |")
     print("\n| setting | stride m | cadence /min | clearance R / L cm | hip ROM R / L deg | score % |\n|---|---|---|---|---|---|")
     scores = open_scores(result)

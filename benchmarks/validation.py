@@ -52,22 +52,76 @@ def _row(label: str, flat: dict | None, intervals: dict | None = None) -> str:
     return f"| {label} | " + " | ".join(cells) + " |"
 
 
-def trends(base: dict, flexed: dict[float, dict]) -> dict[str, bool]:
-    """The study's published trends, on point values: which hold."""
+def _span(flat: dict, intervals: dict | None, names: tuple[str, ...], combine) -> tuple[float, float, float]:
+    """A derived measure (the lower clearance, the summed hip ROM) as (value, low, high) from its parts' values and
+    intervals (a part without an interval: its value at both ends)."""
+    vals = [flat[n] for n in names]
+    lows = [(intervals or {}).get(n, (flat[n], flat[n]))[0] for n in names]
+    highs = [(intervals or {}).get(n, (flat[n], flat[n]))[1] for n in names]
+    return combine(vals), combine(lows), combine(highs)
+
+
+def _clear(flat, iv):
+    return _span(flat, iv, ("foot_clearance_m.right", "foot_clearance_m.left"), min)
+
+
+def _rom(flat, iv):
+    return _span(flat, iv, ("hip_flexion_rom_deg.right", "hip_flexion_rom_deg.left"), sum)
+
+
+def _cad(flat, iv):
+    return _span(flat, iv, ("cadence_steps_per_min",), sum)
+
+
+def _stride(flat, iv):
+    return _span(flat, iv, ("stride_length_m",), sum)
+
+
+def _above(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[bool, bool]:
+    """Whether a's value is above b's, and whether their intervals say so either way (they do not overlap)."""
+    return a[0] > b[0], a[1] > b[2] or a[2] < b[1]
+
+
+def _best_in(spans: dict[float, tuple[float, float, float]], allowed) -> tuple[bool, bool]:
+    """Whether the largest value sits at an allowed k_a, and whether the intervals say so either way: the best's
+    interval above every setting's on the other side (the best allowed against the best not allowed)."""
+    best = max(spans, key=lambda k: spans[k][0])
+    inside = [k for k in spans if allowed(k)]
+    outside = [k for k in spans if not allowed(k)]
+    if not inside or not outside:
+        return bool(inside), True
+    a = max(inside, key=lambda k: spans[k][0])
+    b = max(outside, key=lambda k: spans[k][0])
+    return allowed(best), _above(spans[a], spans[b])[1]
+
+
+def trends(base: dict, flexed: dict[float, dict], base_iv: dict | None = None,
+           flexed_iv: dict[float, dict] | None = None) -> dict[str, tuple[bool, bool]]:
+    """The study's published trends, on point values: for each, whether it holds and whether the measures'
+    intervals tell it apart from its opposite (False: it holds or fails within the intervals)."""
     ka = sorted(flexed)
-    clear = {k: min(flexed[k]["foot_clearance_m.right"], flexed[k]["foot_clearance_m.left"]) for k in ka}
-    stride = {k: flexed[k]["stride_length_m"] for k in ka}
-    rom = {k: flexed[k]["hip_flexion_rom_deg.right"] + flexed[k]["hip_flexion_rom_deg.left"] for k in ka}
-    cad = [flexed[k]["cadence_steps_per_min"] for k in ka]
-    base_rom = base["hip_flexion_rom_deg.right"] + base["hip_flexion_rom_deg.left"]
-    moderate = [k for k in ka if k not in (ka[0], ka[-1])]
+    iv = {k: (flexed_iv or {}).get(k) for k in ka}
+    clear = {k: _clear(flexed[k], iv[k]) for k in ka}
+    stride = {k: _stride(flexed[k], iv[k]) for k in ka}
+    rom = {k: _rom(flexed[k], iv[k]) for k in ka}
+    cad = {k: _cad(flexed[k], iv[k]) for k in ka}
+    base_rom, base_cad = _rom(base, base_iv), _cad(base, base_iv)
+    near_40 = lambda k: 30 <= k <= 50 and k != ka[0]  # noqa: E731
+
+    def every(spans, ref):
+        pairs = [_above(spans[k], ref) for k in ka]
+        holds = all(h for h, _ in pairs)
+        # a failure is told apart when some setting is told below; a success when every one is told above
+        return holds, all(t for _, t in pairs) if holds else any(t and not h for h, t in pairs)
+
     return {
-        "clearance best at moderate flexion (not at the grid's ends)": max(clear, key=clear.get) in moderate,
-        "stride best near 40 deg (30-50)": 30 <= max(stride, key=stride.get) <= 50 and max(stride, key=stride.get) != ka[0],
-        "hip ROM best near 40 deg (30-50)": 30 <= max(rom, key=rom.get) <= 50 and max(rom, key=rom.get) != ka[0],
-        "cadence rising with flexion (last above first)": cad[-1] > cad[0],
-        "every flexed setting above the locked knee in hip ROM": all(rom[k] > base_rom for k in ka),
-        "every flexed setting above the locked knee in cadence": all(c > base["cadence_steps_per_min"] for c in cad),
+        "clearance best at moderate flexion (not at the grid's ends)":
+            _best_in(clear, lambda k: k not in (ka[0], ka[-1])),
+        "stride best near 40 deg (30-50)": _best_in(stride, near_40),
+        "hip ROM best near 40 deg (30-50)": _best_in(rom, near_40),
+        "cadence rising with flexion (last above first)": _above(cad[ka[-1]], cad[ka[0]]),
+        "every flexed setting above the locked knee in hip ROM": every(rom, base_rom),
+        "every flexed setting above the locked knee in cadence": every(cad, base_cad),
     }
 
 
@@ -124,11 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("study's prediction, locked", {n: STUDY_LOCKED[k] / u for k, n, u, _ in COLUMNS}))
     base = result.baseline
     print(_row("ours, locked", base.measures.flat() if base.measures else None, base.intervals))
-    flexed = {}
+    flexed, flexed_iv = {}, {}
     for s in result.settings:
         print(_row(f"ours, {s.label}", s.measures.flat() if s.measures else None, s.intervals))
         if s.measures is not None and s.parameters is not None:
-            flexed[s.parameters["k_a"]] = s.measures.flat()
+            flexed[s.parameters["k_a"]], flexed_iv[s.parameters["k_a"]] = s.measures.flat(), s.intervals
     print(f"| study's sweep k_a 20-50 | {STUDY_SWEEP['stride']} | {STUDY_SWEEP['cadence']} | "
           f"{STUDY_SWEEP['clear']} | | {STUDY_SWEEP['rom']} | |")
     print("\nbound-limited measures (an active bound decides them):")
@@ -136,10 +190,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {s.label}: {', '.join(s.bound_limited) or 'none'}; status {s.status}"
               f"{'' if s.converged else ' (not converged)'}")
     if base.measures is not None and flexed:
-        held = trends(base.measures.flat(), flexed)
-        print(f"\nstudy trends holding: {sum(held.values())} of {len(held)}")
-        for name, ok in held.items():
-            print(f"  [{'x' if ok else ' '}] {name}")
+        held = trends(base.measures.flat(), flexed, base.intervals, flexed_iv)
+        print(f"\nstudy trends holding: {sum(h for h, _ in held.values())} of {len(held)} on point values, "
+              f"{sum(h and t for h, t in held.values())} told apart by the intervals")
+        for name, (ok, told) in held.items():
+            print(f"  [{'x' if ok else ' '}] {name}{'' if told else ' (within the intervals)'}")
     rec = result.recommendation
     print(f"\nrecommendation: {rec.label} — {rec.reason}")
     print(f"score intervals: {json.dumps(rec.score_intervals)}")

@@ -97,7 +97,7 @@ def test_a_second_solver_of_the_same_problem_reuses_the_generated_derivatives():
     problem = Rosenbrock(0.9)
     cold = solve_ocp(problem, np.array([-1.2, 1.0]))
     warm = solve_ocp(problem, cold.x, lam_g0=cold.lam_g, lam_x0=cold.lam_x)
-    solvers = [s for key, (s, _, _) in _SOLVERS.items() if key.startswith(problem.structure_key())]
+    solvers = [s for key, (s, *_) in _SOLVERS.items() if key.startswith(problem.structure_key())]
     assert len(solvers) == 2
     hessians = {s.get_function("nlp_hess_l").__hash__() for s in solvers}
     assert len(hessians) == 1  # one generated Hessian serves both solvers

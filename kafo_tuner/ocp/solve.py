@@ -7,7 +7,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -223,7 +223,17 @@ def _compiled_derivatives(ocp: CrutchOCP, log: Callable[[str], None]) -> dict[st
     return derivatives
 
 
-_SOLVERS: dict[str, tuple[ca.Function, "_IterationReporter", bool]] = {}
+class _BuiltSolver(NamedTuple):
+    """A cached IPOPT solver: its reporter, whether its x ends in the free variable, and whether its derivatives
+    are compiled node derivatives (False: CasADi's, also when compiled ones were asked for but not available)."""
+
+    solver: ca.Function
+    reporter: "_IterationReporter"
+    free: bool
+    compiled: bool
+
+
+_SOLVERS: dict[str, _BuiltSolver] = {}
 _COMPILED: set[str] = set()  # structures whose cached derivatives are compiled ones
 _DERIVATIVES: dict[str, dict[str, ca.Function]] = {}
 _MAX_CACHED = 8
@@ -232,9 +242,9 @@ _DERIVATIVE_FUNCTIONS = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f
 
 
 def _solver(ocp: CrutchOCP, opts: dict, settings: SolveSettings,
-            log: Callable[[str], None] = lambda s: None) -> tuple[ca.Function, "_IterationReporter", bool]:
-    """IPOPT solver for this problem structure and these options, built once per process; True when its x has
-    the free variable at its end (``settings.skip_unregularised``, with compiled derivatives).
+            log: Callable[[str], None] = lambda s: None) -> _BuiltSolver:
+    """IPOPT solver for this problem structure and these options, built once per process, with the free variable at
+    the end of its x when ``settings.skip_unregularised`` asks for it (with compiled derivatives).
 
     Knee settings, bounds, tracking targets and cost weights are parameters or bounds, so every
     prediction on the same model, mesh and cost terms reuses the same solver. Generating the exact
@@ -271,7 +281,7 @@ def _solver(ocp: CrutchOCP, opts: dict, settings: SolveSettings,
                                                       for opt, name in _DERIVATIVE_FUNCTIONS.items()}
             if derivatives is not None:
                 _COMPILED.add(structure)
-        _SOLVERS[key] = (solver, reporter, free)
+        _SOLVERS[key] = _BuiltSolver(solver, reporter, free, structure in _COMPILED)
     return _SOLVERS[key]
 
 
@@ -296,9 +306,7 @@ def solve_ocp(ocp: CrutchOCP, x0: np.ndarray, settings: SolveSettings | None = N
         opts.update(WARM_START_OPTIONS)
     opts.update(options or {})
     opts["expand"] = True
-    solver, reporter, free = _solver(ocp, opts, settings, log)
-    compiled = derivative_mode(ocp, settings.derivatives) == "compiled" \
-        and ocp.structure_key() + "compiled" in _COMPILED
+    solver, reporter, free, compiled = _solver(ocp, opts, settings, log)
     reporter.start(progress)
     t0 = time.perf_counter()
     args = dict(x0=x0, p=ocp.p_value(), lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
