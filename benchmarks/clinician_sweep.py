@@ -96,6 +96,12 @@ def _start_text(r) -> str:
     return ", ".join(parts)
 
 
+def _check_text(s) -> str:
+    """Whether the kept solve passed the dynamic-consistency check (its warning's message when not)."""
+    failed = [w.message for w in s.warnings if w.code == "check_failed"]
+    return "; ".join(failed) if failed else ("passes" if s.converged else "-")
+
+
 def report(name: str, result, wall: float) -> None:
     """Wall time, solves, iterations and where they went, and the recommendation."""
     rows = [result.baseline, *result.settings]
@@ -111,7 +117,8 @@ def report(name: str, result, wall: float) -> None:
     for s in rows:
         starts = "; ".join(_start_text(r) for r in s.starts) or "-"
         print(f"| {s.label} | {s.status} | {s.iterations} | {s.solve_time_s or 0:.0f} | {starts} |")
-    print("\n| setting | stride m | cadence /min | clearance R / L cm | hip ROM R / L deg | score % |\n|---|---|---|---|---|---|")
+    print("\n| setting | stride m | cadence /min | clearance R / L cm | hip ROM R / L deg | score % | bound-limited "
+          "| check |\n|---|---|---|---|---|---|---|---|")
     scores = open_scores(result)
     for s in rows:
         if s.measures is None:
@@ -126,7 +133,8 @@ def report(name: str, result, wall: float) -> None:
         print(f"| {s.label} | {cell('stride_length_m', 1, '{:.3f}')} | {cell('cadence_steps_per_min', 1, '{:.1f}')} | "
               f"{cell('foot_clearance_m.right', 100, '{:.2f}')} / {cell('foot_clearance_m.left', 100, '{:.2f}')} | "
               f"{cell('hip_flexion_rom_deg.right', 1, '{:.1f}')} / {cell('hip_flexion_rom_deg.left', 1, '{:.1f}')} | "
-              f"{'-' if s.label not in scores else f'{scores[s.label]:+.1f}'} |")
+              f"{'-' if s.label not in scores else f'{scores[s.label]:+.1f}'} | {', '.join(s.bound_limited) or 'none'} "
+              f"| {_check_text(s)} |")
     rec = result.recommendation
     print(f"recommendation: {rec.label} — {rec.reason}")
 
@@ -144,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--derivatives", default=None, choices=("expanded", "compiled", "auto"),
                     help="the preset's unless given (SolveSettings.derivatives)")
     ap.add_argument("--skip-unregularised", action="store_true", help="SolveSettings.skip_unregularised")
+    ap.add_argument("--cache-dir", type=Path, default=None,
+                    help="read (and add to) this results cache instead of an empty one: reprints a run's tables; "
+                         "the wall time then counts only what was not stored")
     a = ap.parse_args(argv)
     changes = {"restarts": True} if a.restarts else {}
     if a.derivatives:
@@ -153,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     settings = SolveSettings(preset=a.preset, **changes)
     for name, subject in a.subject:
         for workers in a.workers:
-            cache = Path(tempfile.mkdtemp(prefix="kafo-clinician-"))  # empty: every solve (and reference) counted
+            # empty unless given: every solve (and reference) counted
+            cache = a.cache_dir or Path(tempfile.mkdtemp(prefix="kafo-clinician-"))
             result, wall = run(subject, a.ka, settings, workers, cache)
             report(f"{name}, {workers} worker(s)", result, wall)
             if a.dask:

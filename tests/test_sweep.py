@@ -19,7 +19,7 @@ from kafo_tuner.study.results_store import ResultStore, engine_version, request_
 from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
-                              csv_rows, expand_grid, keep_best, measure_spread, needs_second_start, planned_predictions,
+                              _start_record, csv_rows, expand_grid, keep_best, kept_locked_start, measure_spread, needs_second_start, planned_predictions,
                               other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
                               spread_text, sweep)
 from kafo_tuner.study.runners import PoolRunner
@@ -439,6 +439,26 @@ def test_the_kept_start_is_the_lowest_usable_objective_and_the_spread_spans_the_
     assert "clearance 0.15 cm" in text and "hip ROM 2.60 deg" in text
 
 
+def test_the_settings_start_again_from_the_locked_knee_that_is_kept_when_it_is_not_the_first():
+    """A setting compared against the locked knee is solved from the optimum the locked knee keeps."""
+    first = {"converged": True, "usable": False, "status": "Solve_Succeeded", "iterations": 9, "solve_time_s": 1.0,
+             "measures": None, "extra": {"objective": 1.4279}}
+    lower = {**first, "extra": {"objective": 1.4107}}
+    route = "the reference through the dense_swing mesh"
+    baseline = (None, "key", first, False, None, None)
+    further = [_start_record(route, lower), _start_record("k_a=20 deg", first)]
+    start = kept_locked_start(baseline, further, {("locked", route): lower, ("locked", "k_a=20 deg"): first})
+    assert start.label == f"locked ({route})" and start.prediction is lower
+    # the first solve kept (lowest of the converged, none usable): the settings' own locked start stands
+    assert kept_locked_start((None, "key", lower, False, None, None), [_start_record(route, first)],
+                             {("locked", route): first}) is None
+    # a usable optimum is kept before a lower one that fails the check
+    passing = {**first, "usable": True}
+    assert kept_locked_start((None, "key", passing, False, None, None), [_start_record(route, lower)],
+                             {("locked", route): lower}) is None
+    assert kept_locked_start(baseline, [], {}) is None  # the locked knee not solved again in this pass
+
+
 @pytest.mark.slow  # real solves: slow tier
 @needs_engine
 def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_knee(small_sweep, sci, kafo_cache):
@@ -448,10 +468,15 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
     best = sweep(sci, Device(), {"k_a": [30]}, settings=RESTARTS, store=store, progress=events.append)
     base, s = best.baseline, best.settings[0]
     assert [r.start for r in base.starts] == ["reference", s.label]
-    # both passes are counted against one total from the first report: two first solves and two restarts
-    assert {e.total for e in events} == {planned_predictions(1, restarts=True, mesh="coarse")} == {4}
-    assert [e.done for e in events if e.kind == "finished"] == [1, 2, 3, 4]
-    assert [r.start for r in s.starts] == ["locked", "reference"]
+    # the setting starts again from the locked knee's kept optimum where that is not the one it was first solved from
+    kept_base = next(r.start for r in base.starts if r.kept)
+    again_from_locked = [] if kept_base == "reference" else [f"locked ({kept_base})"]
+    assert [r.start for r in s.starts] == ["locked", "reference"] + again_from_locked
+    # both passes are counted against one total: two first solves and two restarts, and that further start once
+    # the locked knee's own starts have shown it is needed
+    total = planned_predictions(1, restarts=True, mesh="coarse")
+    assert total == 4 and {e.total for e in events} <= {total, total + len(again_from_locked)}
+    assert [e.done for e in events if e.kind == "finished"] == list(range(1, total + len(again_from_locked) + 1))
     for result, single in ((base, first.baseline), (s, first.settings[0])):
         assert sum(r.kept for r in result.starts) == 1
         usable = [r for r in result.starts if r.usable]
@@ -637,6 +662,11 @@ def test_the_locked_knees_route_start_runs_beside_its_first_solve_and_is_solved_
     assert starts[0] == "reference" and starts.count(route_start("coarse").label) == 1, starts
     assert all(r.converged for r in base.starts) and sum(r.kept for r in base.starts) == 1
     # one total from the first report, every solve counted once
-    total = planned_predictions(1, restarts=True, mesh=settings.mesh)
-    assert {e.total for e in events} == {total} and [e.done for e in events if e.kind == "finished"] == \
-        list(range(1, total + 1))
+    # one total from the first report, every solve counted once; one more start for the setting when the locked knee
+    # keeps an optimum other than its first solve (the setting starts again from it)
+    kept_base = next(r.start for r in base.starts if r.kept)
+    extra = int(kept_base != "reference")
+    assert [r.start for r in result.settings[0].starts].count(f"locked ({kept_base})") == extra
+    total = planned_predictions(1, restarts=True, mesh=settings.mesh) + extra
+    assert {e.total for e in events} <= {total - extra, total} and \
+        [e.done for e in events if e.kind == "finished"] == list(range(1, total + 1))

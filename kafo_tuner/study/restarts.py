@@ -155,6 +155,25 @@ def keep_best(records: list[StartRecord]) -> int:
     return min(pool, key=lambda i: records[i].objective) if pool else 0
 
 
+def kept_locked_start(baseline: tuple | None, further: list[StartRecord],
+                      dicts: Mapping[tuple[str, str], dict[str, Any]]) -> Start | None:
+    """The locked knee's kept optimum as a start for the knee settings, when it is not the first solve they
+    started from (None: it is, or the locked knee was not solved again in this pass).
+
+    Of a subject without a stored reference (80 kg, 1.80 m, clinician path, 2026-12-23), the locked knee's first
+    solve ended at objective 1.4279 with stride on its lower bound; its start through the dense_swing mesh at
+    1.4107, stride 0.54 m, and was kept. Every setting had been solved from the first one only, so each change
+    against the locked knee compared two optima, not two settings (stride -20 %)."""
+    if baseline is None or not further:
+        return None
+    pred, warm_label = baseline[2], baseline[4]
+    records = [_start_record(warm_label or "reference", pred)] + list(further)
+    kept = keep_best(records)
+    if kept == 0 or (BASELINE_LABEL, records[kept].start) not in dicts:
+        return None
+    return Start(f"{BASELINE_LABEL} ({records[kept].start})", dicts[(BASELINE_LABEL, records[kept].start)])
+
+
 def measure_spread(records: list[StartRecord]) -> dict[str, float] | None:
     """Largest minus smallest value of every measure over the usable starts (None with fewer than two)."""
     flats = [r.measures.flat() for r in records if r.usable and r.measures is not None]

@@ -36,9 +36,9 @@ from .runners import DaskRunner, InlineRunner, PoolRunner, Runner, make_runner, 
 from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from ..model.subject import Device, Subject
 # the grid, results, runners and restarts live in their own modules; their public names are kept here too
-from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best, kept_pool,  # noqa: F401
-                       measure_spread, needs_second_start, other_locked_route, planned_predictions, restart_starts,
-                       route_start, second_start, spread_text)
+from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best,  # noqa: F401
+                       kept_locked_start, kept_pool, measure_spread, needs_second_start, other_locked_route,
+                       planned_predictions, restart_starts, route_start, second_start, spread_text)
 from .sweep_grid import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, PARAMETERS, LegGrid,  # noqa: F401
                          PlannedSetting, SweepGrid, Thresholds, expand_grid, require_valid)
 from .sweep_results import (BASELINE_LABEL, Recommendation, SettingResult, SettingStatus, StartRecord,  # noqa: F401
@@ -86,7 +86,9 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
                   done: int, early: Mapping[Any, str] | None = None) -> bool:
     """Solve every prediction of ``outcomes`` again from ``restart_starts``; keep each one's best (stored).
 
-    Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
+    A knee setting's start from the locked knee waits until the locked knee's own starts are solved: it starts from
+    the locked knee that is kept (``kept_locked_start``), which need not be the one the settings were first solved
+    from. Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
     ``extra["spread"]``. ``early``: the locked knee's starts already submitted beside its first solve (future ->
     start label), taken up here instead of solved again. Returns True if the sweep was stopped meanwhile.
     """
@@ -95,16 +97,19 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
     finer = finer_mesh(base_request["settings"]["mesh"])
     finer = finer if finer in MESHES else None  # not beyond the meshes a sweep offers (40/32 takes an hour)
     route = other_locked_route(base_request["settings"]["mesh"])
-    tasks: list[tuple[str, str, dict[str, Any]]] = []
+    tasks: list[tuple[str, Start]] = []
+    from_locked: list[tuple[str, Start | None]] = []  # each setting's start from the locked knee, decided later
     for label, (plan, key, pred, _, warm_label, _) in outcomes.items():
         knee = None if plan is None else plan.knee
         if key == key_of(knee, True):
             continue  # read back as the best of its starts
         params = _LOCKED_PARAMS if plan is None else plan.parameters
-        for start in restart_starts(label, params, warm_label or "reference", state.solved, finer, route):
-            payload = _restart_payload(base_request, None if knee is None else knee.model_dump(mode="json"),
-                                       start, marker)
-            tasks.append((label, start.label, payload))
+        starts = restart_starts(label, params, warm_label or "reference", state.solved, finer, route)
+        if label != BASELINE_LABEL:
+            locked = [st for st in starts if st.label == BASELINE_LABEL]
+            from_locked.append((label, locked[0] if locked else None))
+            starts = [st for st in starts if st.label != BASELINE_LABEL]
+        tasks.extend((label, st) for st in starts)
     found: dict[str, list[StartRecord]] = {}
     dicts: dict[tuple[str, str], dict[str, Any]] = {}
 
@@ -115,17 +120,45 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
             dicts[(label, start)] = prediction
         return record
 
-    pending = []
+    def knee_json(label: str) -> dict[str, Any] | None:
+        plan = outcomes[label][0]
+        return None if plan is None else plan.knee.model_dump(mode="json")
+
+    pending: list[tuple[str, str, dict[str, Any]]] = []
     submitted = {start: fut for fut, start in (early or {}).items()}
-    for label, start, payload in tasks:  # each restart's solve is stored: a sweep stopped here loses none
-        stored = store.get_prediction_dict(key_of(payload["knee"], start=start))
-        if label == BASELINE_LABEL and start in submitted:
-            state.running[submitted.pop(start)] = (None, outcomes[label][1], start)
+
+    def queue(label: str, start: Start) -> None:
+        """Take up a start submitted early, read it back from the store, or queue it to be solved."""
+        stored = store.get_prediction_dict(key_of(knee_json(label), start=start.label))
+        if label == BASELINE_LABEL and start.label in submitted:
+            state.running[submitted.pop(start.label)] = (None, outcomes[label][1], start.label)
         elif stored is not None:
-            keep(label, start, stored, None)
+            keep(label, start.label, stored, None)
         else:
-            pending.append((label, start, payload))
-    total = done + len(pending) + len(state.running)
+            pending.append((label, start.label, _restart_payload(base_request, knee_json(label), start, marker)))
+
+    for label, start in tasks:  # each restart's solve is stored: a sweep stopped here loses none
+        queue(label, start)
+
+    def locked_done() -> bool:
+        return not any(lbl == BASELINE_LABEL for lbl, _, _ in pending) and \
+            not any(plan is None for plan, _, _ in state.running.values())
+
+    def queue_from_locked() -> None:
+        kept = kept_locked_start(outcomes.get(BASELINE_LABEL), found.get(BASELINE_LABEL, []), dicts)
+        for label, start in from_locked:
+            if kept is not None:  # the kept locked knee is another optimum than the settings were first solved from
+                start = kept
+            if start is not None:
+                queue(label, start)
+        from_locked.clear()
+
+    def total_now() -> int:  # the starts still to decide from the locked knee are counted as one each meanwhile
+        return done + len(pending) + len(state.running) + sum(st is not None for _, st in from_locked)
+
+    if locked_done():
+        queue_from_locked()
+    total = total_now()
     while pending or state.running:
         while pending and len(state.running) < runner.capacity:
             label, start, payload = pending.pop(0)
@@ -153,6 +186,9 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
                 index=None if plan is None else plan.index, label=f"{label} from {start}",
                 parameters=None if plan is None else plan.parameters, status=record.status,
                 converged=record.converged, iterations=record.iterations, measures=record.measures)))
+        if from_locked and locked_done():
+            queue_from_locked()
+            total = total_now()
         if stopping():
             return True
     for label, (plan, key, pred, from_cache, warm_label, worker) in list(outcomes.items()):
