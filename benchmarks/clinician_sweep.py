@@ -14,14 +14,16 @@ that preset as well and prints both rankings of the settings, on scores computed
 
 Subjects: ``sci`` (the study's SCI subject, stored reference), ``healthy[:HIP_CAPACITY]`` (the study's healthy
 subject, stored reference, another hip capacity), ``new`` (80 kg, 1.80 m, male: no stored reference, so its
-reference stage is part of the time). Several ``--workers`` counts are run one after the other, each from an empty
-cache; ``--dask`` runs each count on a Dask ``LocalCluster`` too (that many single-threaded worker processes, one
-prediction per task), as a lab's cluster would run it. Run it alone on the machine: the figures are wall times.
+reference stage and its compiled derivatives are part of the time, in a fresh ``$KAFO_CACHE_DIR`` each run).
+Several ``--workers`` counts are run one after the other, each from an empty cache; ``--dask`` runs each count
+on a Dask ``LocalCluster`` too (that many single-threaded worker processes, one prediction per task), as a lab's
+cluster would run it. Run it alone on the machine: the figures are wall times.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -163,6 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         changes["skip_unregularised"] = True
     settings = SolveSettings(preset=a.preset, **changes)
     for name, subject in a.subject:
+        if name == "new" and a.cache_dir is None:
+            # its reference and compiled derivatives are cached on first use ($KAFO_CACHE_DIR): a fresh directory, so
+            # that every run counts them, as a clinic's first sweep of a new patient does (workers inherit it)
+            os.environ["KAFO_CACHE_DIR"] = tempfile.mkdtemp(prefix="kafo-clinician-new-")
         for workers in a.workers:
             # empty unless given: every solve (and reference) counted
             cache = a.cache_dir or Path(tempfile.mkdtemp(prefix="kafo-clinician-"))
