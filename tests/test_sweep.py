@@ -22,6 +22,7 @@ from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS
                               _start_record, csv_rows, expand_grid, keep_best, kept_locked_start, measure_spread, needs_second_start, planned_predictions,
                               other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
                               spread_text, sweep)
+from kafo_tuner.study.restarts import SAME_OPTIMUM_REL
 from kafo_tuner.study.runners import PoolRunner
 from kafo_tuner.ocp.mesh import locked_start_mesh
 
@@ -439,6 +440,11 @@ def test_the_kept_start_is_the_lowest_usable_objective_and_the_spread_spans_the_
     assert "clearance 0.15 cm" in text and "hip ROM 2.60 deg" in text
 
 
+def _another_optimum(first: StartRecord, kept: StartRecord) -> bool:
+    """Whether the locked knee kept another optimum than its first solve (the settings then start from it too)."""
+    return kept is not first and abs(first.objective - kept.objective) > SAME_OPTIMUM_REL * abs(first.objective)
+
+
 def test_the_settings_start_again_from_the_locked_knee_that_is_kept_when_it_is_not_the_first():
     """A setting compared against the locked knee is solved from the optimum the locked knee keeps."""
     first = {"converged": True, "usable": False, "status": "Solve_Succeeded", "iterations": 9, "solve_time_s": 1.0,
@@ -457,6 +463,9 @@ def test_the_settings_start_again_from_the_locked_knee_that_is_kept_when_it_is_n
     assert kept_locked_start((None, "key", passing, False, None, None), [_start_record(route, lower)],
                              {("locked", route): lower}) is None
     assert kept_locked_start(baseline, [], {}) is None  # the locked knee not solved again in this pass
+    # the same optimum reached from another start (objectives apart by round-off) is no new start for the settings
+    again = {**first, "extra": {"objective": 1.4279 * (1 - 1e-10)}}
+    assert kept_locked_start(baseline, [_start_record(route, again)], {("locked", route): again}) is None
 
 
 @pytest.mark.slow  # real solves: slow tier
@@ -469,8 +478,8 @@ def test_restarts_keep_the_lowest_objective_and_measure_against_the_kept_locked_
     base, s = best.baseline, best.settings[0]
     assert [r.start for r in base.starts] == ["reference", s.label]
     # the setting starts again from the locked knee's kept optimum where that is not the one it was first solved from
-    kept_base = next(r.start for r in base.starts if r.kept)
-    again_from_locked = [] if kept_base == "reference" else [f"locked ({kept_base})"]
+    kept_base = next(r for r in base.starts if r.kept)
+    again_from_locked = [f"locked ({kept_base.start})"] if _another_optimum(base.starts[0], kept_base) else []
     assert [r.start for r in s.starts] == ["locked", "reference"] + again_from_locked
     # both passes are counted against one total: two first solves and two restarts, and that further start once
     # the locked knee's own starts have shown it is needed
@@ -664,9 +673,9 @@ def test_the_locked_knees_route_start_runs_beside_its_first_solve_and_is_solved_
     # one total from the first report, every solve counted once
     # one total from the first report, every solve counted once; one more start for the setting when the locked knee
     # keeps an optimum other than its first solve (the setting starts again from it)
-    kept_base = next(r.start for r in base.starts if r.kept)
-    extra = int(kept_base != "reference")
-    assert [r.start for r in result.settings[0].starts].count(f"locked ({kept_base})") == extra
+    kept_base = next(r for r in base.starts if r.kept)
+    extra = int(_another_optimum(base.starts[0], kept_base))
+    assert [r.start for r in result.settings[0].starts].count(f"locked ({kept_base.start})") == extra
     total = planned_predictions(1, restarts=True, mesh=settings.mesh) + extra
     assert {e.total for e in events} <= {total - extra, total} and \
         [e.done for e in events if e.kind == "finished"] == list(range(1, total + 1))

@@ -155,10 +155,17 @@ def keep_best(records: list[StartRecord]) -> int:
     return min(pool, key=lambda i: records[i].objective) if pool else 0
 
 
+# two solves whose objectives differ by less than this fraction ended at the same optimum: the study's healthy
+# subject's locked knee reached 1.2562104094 from three starts (clinician path, 2026-12-23), apart by 1e-10, where
+# distinct optima of a sweep lie 0.1-6 % apart (docs/mesh.md)
+SAME_OPTIMUM_REL = 1e-6
+
+
 def kept_locked_start(baseline: tuple | None, further: list[StartRecord],
                       dicts: Mapping[tuple[str, str], dict[str, Any]]) -> Start | None:
-    """The locked knee's kept optimum as a start for the knee settings, when it is not the first solve they
-    started from (None: it is, or the locked knee was not solved again in this pass).
+    """The locked knee's kept optimum as a start for the knee settings, when it is another optimum than the first
+    solve they started from (None: the same one, by ``SAME_OPTIMUM_REL``, or the locked knee was not solved again in
+    this pass).
 
     Of a subject without a stored reference (80 kg, 1.80 m, clinician path, 2026-12-23), the locked knee's first
     solve ended at objective 1.4279 with stride on its lower bound; its start through the dense_swing mesh at
@@ -170,6 +177,9 @@ def kept_locked_start(baseline: tuple | None, further: list[StartRecord],
     records = [_start_record(warm_label or "reference", pred)] + list(further)
     kept = keep_best(records)
     if kept == 0 or (BASELINE_LABEL, records[kept].start) not in dicts:
+        return None
+    first, best = records[0].objective, records[kept].objective
+    if first is not None and best is not None and abs(first - best) <= SAME_OPTIMUM_REL * abs(first):
         return None
     return Start(f"{BASELINE_LABEL} ({records[kept].start})", dicts[(BASELINE_LABEL, records[kept].start)])
 
