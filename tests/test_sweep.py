@@ -19,8 +19,8 @@ from kafo_tuner.study.results_store import ResultStore, engine_version, request_
 from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
-                              _start_record, csv_rows, expand_grid, keep_best, kept_locked_start, measure_spread, needs_second_start, planned_predictions,
-                              other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
+                              _start_record, csv_rows, expand_grid, keep_best, kept_locked_start, measure_spread,
+                              needs_second_start, planned_predictions, other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
                               spread_text, sweep)
 from kafo_tuner.study.restarts import SAME_OPTIMUM_REL
 from kafo_tuner.study.runners import PoolRunner
@@ -451,21 +451,19 @@ def test_the_settings_start_again_from_the_locked_knee_that_is_kept_when_it_is_n
              "measures": None, "extra": {"objective": 1.4279}}
     lower = {**first, "extra": {"objective": 1.4107}}
     route = "the reference through the dense_swing mesh"
-    baseline = (None, "key", first, False, None, None)
     further = [_start_record(route, lower), _start_record("k_a=20 deg", first)]
-    start = kept_locked_start(baseline, further, {("locked", route): lower, ("locked", "k_a=20 deg"): first})
+    dicts = {("locked", route): lower, ("locked", "k_a=20 deg"): first}
+    start = kept_locked_start("reference", first, further, dicts)
     assert start.label == f"locked ({route})" and start.prediction is lower
     # the first solve kept (lowest of the converged, none usable): the settings' own locked start stands
-    assert kept_locked_start((None, "key", lower, False, None, None), [_start_record(route, first)],
-                             {("locked", route): first}) is None
+    assert kept_locked_start("reference", lower, [_start_record(route, first)], {("locked", route): first}) is None
     # a usable optimum is kept before a lower one that fails the check
     passing = {**first, "usable": True}
-    assert kept_locked_start((None, "key", passing, False, None, None), [_start_record(route, lower)],
-                             {("locked", route): lower}) is None
-    assert kept_locked_start(baseline, [], {}) is None  # the locked knee not solved again in this pass
+    assert kept_locked_start("reference", passing, [_start_record(route, lower)], {("locked", route): lower}) is None
+    assert kept_locked_start("reference", first, [], {}) is None  # the locked knee not solved again in this pass
     # the same optimum reached from another start (objectives apart by round-off) is no new start for the settings
     again = {**first, "extra": {"objective": 1.4279 * (1 - 1e-10)}}
-    assert kept_locked_start(baseline, [_start_record(route, again)], {("locked", route): again}) is None
+    assert kept_locked_start("reference", first, [_start_record(route, again)], {("locked", route): again}) is None
 
 
 @pytest.mark.slow  # real solves: slow tier

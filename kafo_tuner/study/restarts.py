@@ -161,20 +161,20 @@ def keep_best(records: list[StartRecord]) -> int:
 SAME_OPTIMUM_REL = 1e-6
 
 
-def kept_locked_start(baseline: tuple | None, further: list[StartRecord],
+def kept_locked_start(first_start: str, first: Mapping[str, Any] | None, further: list[StartRecord],
                       dicts: Mapping[tuple[str, str], dict[str, Any]]) -> Start | None:
     """The locked knee's kept optimum as a start for the knee settings, when it is another optimum than the first
     solve they started from (None: the same one, by ``SAME_OPTIMUM_REL``, or the locked knee was not solved again in
-    this pass).
+    this pass). ``first``: that first solve's prediction dict, solved from ``first_start``; ``further``: the
+    locked knee's other starts, whose prediction dicts ``dicts`` holds by (``BASELINE_LABEL``, start).
 
     Of a subject without a stored reference (80 kg, 1.80 m, clinician path, 2026-12-23), the locked knee's first
     solve ended at objective 1.4279 with stride on its lower bound; its start through the dense_swing mesh at
     1.4107, stride 0.54 m, and was kept. Every setting had been solved from the first one only, so each change
     against the locked knee compared two optima, not two settings (stride -20 %)."""
-    if baseline is None or not further:
+    if first is None or not further:
         return None
-    pred, warm_label = baseline[2], baseline[4]
-    records = [_start_record(warm_label or "reference", pred)] + list(further)
+    records = [_start_record(first_start, first)] + list(further)
     kept = keep_best(records)
     if kept == 0 or (BASELINE_LABEL, records[kept].start) not in dicts:
         return None

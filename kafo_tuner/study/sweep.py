@@ -145,7 +145,9 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
             not any(plan is None for plan, _, _ in state.running.values())
 
     def queue_from_locked() -> None:
-        kept = kept_locked_start(outcomes.get(BASELINE_LABEL), found.get(BASELINE_LABEL, []), dicts)
+        base = outcomes.get(BASELINE_LABEL)
+        kept = None if base is None else kept_locked_start(base[4] or "reference", base[2],
+                                                           found.get(BASELINE_LABEL, []), dicts)
         for label, start in from_locked:
             if kept is not None:  # the kept locked knee is another optimum than the settings were first solved from
                 start = kept
