@@ -14,8 +14,9 @@ import pytest
 from corruptions import between_node_jolt, copy_of, dropped_contact, perturbed_q, shifted_knee
 from kafo_tuner import KneeTrajectory, SolveSettings, check_prediction
 from kafo_tuner.model import contact
-from kafo_tuner.study.check import BETWEEN_NODE_LIMITS, CHECK_LIMITS, check_trajectory, midpoints
-from kafo_tuner.ocp.problem import N_GRF, hermite_midpoints
+from kafo_tuner.study.check import (BETWEEN_NODE_LIMITS, CHECK_LIMITS, UNLOADED_STANCE_BW, check_trajectory, midpoints,
+                                    unloaded_stance)
+from kafo_tuner.ocp.problem import GRF_SLICES, N_GRF, hermite_midpoints
 from kafo_tuner.gait.patterns import CONTACTS
 from kafo_tuner.study.predict import _guess_of
 from kafo_tuner.study.results_store import ResultStore, cached_predict
@@ -177,3 +178,31 @@ def test_a_prediction_without_rates_cannot_pass(locked):
     del bare.extra["jerk"]
     check = check_prediction(bare)
     assert not check["passed"] and "between_nodes" in check["failed"]
+
+
+# ----------------------------------------------------------------------------- support the gait leaves
+
+def test_a_stance_is_unloaded_where_its_contact_bears_less_than_the_floor(sci_model):
+    """Ten stance nodes of the right crutch, three of them just under 1 % BW: three tenths unloaded; a low force in
+    swing and on the cycle's last node (its first again) does not count; a contact never in stance is not listed."""
+    n, bw = 12, sci_model.body_weight_n
+    stance = {c: np.zeros(n, bool) for c in CONTACTS}
+    stance["crutch_r"][:10] = True
+    stance["crutch_r"][-1] = True
+    stance["foot_l"][:] = True
+    grf = np.zeros((n, N_GRF))
+    col = GRF_SLICES["crutch_r"].start + 1  # its vertical force
+    grf[:, col] = 2 * UNLOADED_STANCE_BW * bw
+    grf[[2, 5, 7], col] = 0.99 * UNLOADED_STANCE_BW * bw
+    grf[[10, 11], col] = 0.0
+    grf[:, GRF_SLICES["foot_l"].start + 1] = 0.5 * bw  # foot_l bears half the weight throughout
+    shares = unloaded_stance(sci_model, stance, grf)
+    assert shares == {"crutch_r": 0.3, "foot_l": 0.0}
+
+
+def test_a_dropped_contact_leaves_its_whole_stance_and_nothing_else(locked):
+    """The right crutch's ground reaction removed: all of its stance is unloaded, the others' shares are as they were."""
+    before = check_prediction(locked)["unloaded_stance"]
+    after = check_prediction(dropped_contact(locked, "crutch_r"))["unloaded_stance"]
+    assert after["crutch_r"] == 1.0
+    assert {c: v for c, v in after.items() if c != "crutch_r"} == {c: v for c, v in before.items() if c != "crutch_r"}

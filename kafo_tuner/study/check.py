@@ -48,6 +48,12 @@ CHECK_LIMITS = {"pelvis_residual": 1.05, "torque_mismatch_nm": 0.6, "contact_mis
 BETWEEN_NODE_LIMITS = {"pelvis_force_bw": 0.05, "pelvis_moment_bwh": 0.02, "torque_bwh": 0.02,
                        "contact_force_bw": 0.05, "contact_moment_bwh": 0.02, "swing_contact_force_bw": 0.02}
 
+# The contact pattern says where a foot or crutch may bear load, not that it does: a stance contact may lift a few
+# millimetres off its penalty contact and leave the weight to the others. Below 1 % BW (7.6 N for the SCI subject
+# with devices) a contact is counted as bearing nothing; what share of its stance nodes that holds is reported, not
+# judged (docs/method.md).
+UNLOADED_STANCE_BW = 0.01
+
 
 # ----------------------------------------------------------------------------- one time point
 
@@ -146,6 +152,19 @@ def knee_errors(model: CrutchModel, setting: KneeSetting, time: np.ndarray, stan
     return err
 
 
+def unloaded_stance(model: CrutchModel, stance: Mapping[str, np.ndarray], grf: np.ndarray) -> dict[str, float]:
+    """Per contact, the share of its stance nodes (the cycle's last node left out: it is the first) at which it
+    bears less than ``UNLOADED_STANCE_BW`` of body weight upwards: the support the pattern gives and the gait leaves."""
+    floor = UNLOADED_STANCE_BW * model.body_weight_n
+    out = {}
+    for c in CONTACTS:
+        on = np.asarray(stance[c], bool)[:-1]
+        if on.any():
+            vertical = np.asarray(grf, float)[:-1, GRF_SLICES[c].start + 1]
+            out[c] = round(float(np.mean(vertical[on] < floor)), 4)
+    return out
+
+
 # ----------------------------------------------------------------------------- between nodes
 
 def midpoints(time: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray, grf: np.ndarray,
@@ -234,6 +253,7 @@ def check_trajectory(model: CrutchModel, setting: KneeSetting, time: np.ndarray,
         between["limits"] = dict(BETWEEN_NODE_LIMITS)
     result["limits"] = dict(CHECK_LIMITS)
     result["torque_demand_nm"] = {k: round(v, 3) for k, v in demand.items()}
+    result["unloaded_stance"] = unloaded_stance(model, stance, grf)
     result["between_nodes"] = between
     result["failed"] = failed
     result["passed"] = not failed
