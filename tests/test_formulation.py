@@ -198,3 +198,22 @@ def test_the_trip_risk_is_the_quadrature_of_the_shoe_fronts_heights(setting, sci
     integrand[-1] = integrand[0]  # node N is node 0 (periodicity), as the problem folds it
     expected = np.trapezoid(integrand, t) / t[-1]  # term_values: the cycle mean
     assert ocp.term_values(x)["trip_risk"] == pytest.approx(expected, rel=1e-9)
+
+
+def test_a_stance_crutch_tip_is_held_no_higher_than_a_swinging_one_may_go_low(setting, sci_model):
+    """At every stance node of a crutch the row is its tip's height above the floor (Pinocchio), bounded above by
+    the swing's least height: the pattern's stance cannot hide a lift-off. Feet are not held so (heel and toe
+    rise in turn within a stance)."""
+    ocps, guess, _ = setting
+    ocp = ocps["integral"]
+    g = np.array(ca.Function("g", [ocp.x, ocp.p], [ocp.g])(ocp.pack(guess), ocp.p_value())).ravel()
+    radius = sci_model.device.crutch_tip_radius_m
+    for side in ("r", "l"):
+        blk = [b for b in ocp.row_blocks if b.label == f"stance height crutch_{side}"][0]
+        assert list(blk.at) == list(np.flatnonzero(ocp.node_stance[f"crutch_{side}"][:ocp.N]))
+        for col, node in enumerate(blk.at):
+            tip = sci_model.point_position(sci_model.crutch_tip_name(side), guess.q[node])[1] - radius
+            assert g[blk.start + col] == pytest.approx(tip, abs=1e-9)
+        assert np.all(ocp.ubg[blk.start:blk.stop] == ocp.spec.bounds.swing_clearance_m)
+        assert np.all(np.isneginf(ocp.lbg[blk.start:blk.stop]))
+    assert not [b for b in ocp.row_blocks if b.label.startswith("stance height foot")]

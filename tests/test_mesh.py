@@ -97,3 +97,15 @@ def test_dense_swing_mesh_gives_leg_swings_and_crutch_swings_their_own_intervals
             per_phase[seg.phase] = per_phase.get(seg.phase, 0) + seg.n
         for i, ph in enumerate(PATTERN.phases):
             assert per_phase[i] == (support if not ph.swing else leg if ph.knee else crutch), ph.name
+
+
+def test_a_stance_crutch_is_held_on_the_floor_on_the_clinician_path_and_not_on_the_preview():
+    """Held where every multiple support has at least ``HOLDS_CRUTCH_STANCE_FROM`` intervals: the clinician mesh and
+    the meshes its locked knee is staged through, not the coarse and default previews."""
+    from kafo_tuner.ocp.mesh import holds_crutch_stance, locked_start_mesh
+
+    route = ["dense_swing_fine"]
+    while locked_start_mesh(route[-1]) is not None:
+        route.append(locked_start_mesh(route[-1]))
+    assert all(holds_crutch_stance(m) for m in route)
+    assert not holds_crutch_stance("coarse") and not holds_crutch_stance("default")

@@ -79,6 +79,18 @@ def mesh_sizes(mesh: str) -> tuple[int, int, int]:
     return (sizes[0], sizes[1], sizes[2] if len(sizes) > 2 else sizes[0])
 
 
+# A stance crutch's tip is held within reach of the floor (``Bounds.stance_tip_height_m``) on meshes whose multiple
+# supports have at least this many intervals, the clinician path and its stages: on the coarse preview (one interval
+# per multiple support) the SCI locked knee had not converged with it after 9 minutes, against 123 s without
+# (2026-12-24, docs/mesh.md).
+HOLDS_CRUTCH_STANCE_FROM = 8
+
+
+def holds_crutch_stance(mesh: str) -> bool:
+    """Whether predictions on ``mesh`` hold a stance crutch's tip on the floor (``HOLDS_CRUTCH_STANCE_FROM``)."""
+    return mesh_sizes(mesh)[1] >= HOLDS_CRUTCH_STANCE_FROM
+
+
 def add_study_mesh(n_swing: int, n_support: int) -> tuple[str, str]:
     """Make a mesh of these sizes and the mesh halving it known by name, for mesh studies; returns both names.
 

@@ -105,6 +105,7 @@ class Bounds:
     speed_tolerance: float = 0.15
     stride_bounds_m: tuple[float, float] = (0.2, 1.0)
     swing_clearance_m: float = 0.002
+    stance_tip_height_m: float = 0.002
     min_foot_width_m: float = 0.08
     min_crutch_foot_width_m: float = 0.08
 
@@ -543,6 +544,9 @@ class CrutchOCP:
                 # contact model = ground-reaction control in stance (force rows in N, moments in N m)
                 add(grf_mis[GRF_SLICES[c], st] / S.force, -tol_f / S.force, tol_f / S.force, f"{tag}contact {c}", where,
                     st, per_length=True)
+                if c.startswith("crutch") and np.isfinite(b.stance_tip_height_m):  # no higher than a swing's least
+                    add(heights[c][:, st], -np.inf, b.stance_tip_height_m, f"{tag}stance height {c}", where, st,
+                        per_length=True)
             sw = np.where(~stance[c])[0]
             if len(sw):
                 add(heights[c][:, sw], b.swing_clearance_m, np.inf, f"{tag}swing height {c}", where, sw, per_length=True)

@@ -140,6 +140,7 @@ def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = 
         b.residual_n = b.residual_nm = residual
         b.contact_tolerance_n = contact_tol
         b.torque_tolerance_nm = torque_tol
+        b.stance_tip_height_m = np.inf  # the patient's walk as tracked; the pattern's crutch heights bind predictions
         # tracking error per unit time: an integral would be smallest on the shortest cycle the bounds allow
         spec = ProblemSpec(mesh, None, b, targets.speed_m_s, targets.stride_m, cost=dict(TRACK_COST), q_track=q_ik,
                            cost_mode="mean")

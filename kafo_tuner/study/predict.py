@@ -16,7 +16,7 @@ from ..gait.measures import measures_between_nodes
 from ..model.crutch_model import CrutchModel, build_model
 from ..ocp.problem import (Bounds, GRF_SLICES, HIPS, KNEES, CrutchOCP, Guess, NodeFunctions, ProblemSpec, build_mesh,
                   default_bounds, rates_from_states)
-from ..ocp.mesh import locked_start_mesh
+from ..ocp.mesh import holds_crutch_stance, locked_start_mesh
 from ..gait.patterns import CONTACTS, load_pattern
 from .check import (CHECK_LIMITS, _knee_targets, _point_errors, between_node_errors,  # noqa: F401
                     independent_check, infeasibility_evidence, torques_over_bounds)
@@ -293,6 +293,8 @@ def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Pr
     limits = hip_limits(ref, subject.hip_capacity, symmetric=not observed_is_asymmetric(observed))
     bounds = timing_bounds(default_bounds(model, device.knee_motor_peak_torque_nm, limits), targets,
                            form.timing_tolerance)
+    if not holds_crutch_stance(settings.mesh):
+        bounds = replace(bounds, stance_tip_height_m=np.inf)
     spec = ProblemSpec(problem_mesh, knee, bounds, targets.speed_m_s, targets.stride_m,
                        cost=dict(inputs.cost or form.cost), q_track=None, tau_track=None,
                        collocation=settings.collocation, symmetric=settings.symmetric, cost_mode=form.cost_mode,
