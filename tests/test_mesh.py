@@ -22,7 +22,8 @@ CYCLE_S = 4.3  # about the default SCI subject's reference cycle
                                             ("dense_swing", "dense_swing_fine")])
 def test_each_finer_mesh_halves_every_interval_of_the_one_before(knee, coarser, finer):
     assert coarser_mesh(finer) == coarser and finer_mesh(coarser) == finer
-    default, fine = build_mesh(PATTERN, CYCLE_S, knee, coarser), build_mesh(PATTERN, CYCLE_S, knee, finer)
+    default = build_mesh(PATTERN, CYCLE_S, knee, coarser)
+    fine = mesh_module._uniform_mesh(PATTERN, CYCLE_S, knee, finer, 0.3)  # before any cuts at the crutch strikes
     assert [2 * s.n for s in default.segments] == [s.n for s in fine.segments]
     assert [s.duration_bounds for s in default.segments] == [s.duration_bounds for s in fine.segments]
     durations = [s.duration_guess for s in default.segments]
@@ -109,3 +110,41 @@ def test_a_stance_crutch_is_held_on_the_floor_on_the_clinician_path_and_not_on_t
         route.append(locked_start_mesh(route[-1]))
     assert all(holds_crutch_stance(m) for m in route)
     assert not holds_crutch_stance("coarse") and not holds_crutch_stance("default")
+
+
+def _strike_nodes(mesh) -> list[int]:
+    """Node index of each crutch strike: the end of each crutch swing segment."""
+    ends = np.cumsum([s.n for s in mesh.segments])
+    return [int(e) for s, e in zip(mesh.segments, ends) if not (s.stance["crutch_r"] and s.stance["crutch_l"])]
+
+
+@pytest.mark.parametrize("knee", [None, KneeTrajectory(k_a=30, t_c=0.5)])
+def test_the_clinician_mesh_adds_a_node_inside_each_crutch_strikes_intervals_and_moves_none(knee):
+    """Cut at the strikes, the clinician mesh keeps every node of its uniform halving and adds the midpoints of a
+    crutch swing's last interval and of the first two of the multiple support after it, and no other node."""
+    from kafo_tuner.ocp.mesh import STRIKE_GRADED
+
+    assert "dense_swing_fine" in STRIKE_GRADED
+    uniform = mesh_module._uniform_mesh(PATTERN, CYCLE_S, knee, "dense_swing_fine", 0.3)
+    graded = build_mesh(PATTERN, CYCLE_S, knee, "dense_swing_fine")
+    durations = [s.duration_guess for s in uniform.segments]
+    t_u, t_g = uniform.node_times(durations), graded.node_times(durations)
+    midpoints = [(t_u[i] + t_u[i + 1]) / 2 for k in _strike_nodes(uniform) for i in (k - 1, k, k + 1)]
+    np.testing.assert_allclose(np.sort(t_g), np.sort(np.concatenate([t_u, midpoints])), atol=1e-12)
+    assert all(seg.fractions().sum() == pytest.approx(1.0, abs=1e-12) for seg in graded.segments)
+
+
+def test_a_problems_interval_lengths_are_its_meshs_node_time_steps_on_a_graded_mesh(sci_model):
+    """The problem integrates over the graded mesh's own intervals: h is the step between its node times."""
+    import casadi as ca
+
+    from kafo_tuner.ocp.problem import CrutchOCP, ProblemSpec, default_bounds
+
+    mesh = mesh_module.strike_graded(build_mesh(PATTERN, CYCLE_S, None, "coarse"))
+    assert any(seg.widths is not None for seg in mesh.segments)
+    ocp = CrutchOCP(sci_model, ProblemSpec(mesh, None, default_bounds(sci_model, 34.0), 0.12, 0.5))
+    durations = np.array([s.duration_guess for s in mesh.segments]) * np.linspace(0.9, 1.1, len(mesh.segments))
+    h = ca.Function("h", [ocp.x, ocp.p], [ocp.h])
+    x = np.zeros(ocp.x.shape[0])
+    x[-len(durations) - 1:-1] = durations  # the decision vector ends with the segment durations and the stride
+    np.testing.assert_allclose(np.ravel(h(x, ocp.p_value())), np.diff(mesh.node_times(durations)), rtol=1e-12)

@@ -17,8 +17,8 @@ from .problem import FOREFOOT_GROUPS, CrutchOCP
 
 # inequality rows (``RowBlock.label`` prefixes) whose activity says something about the gait; the tolerance
 # bands of the dynamics, contact and slip constraints are active by design and are left out
-_ROW_LABELS = ("speed", "cycle duration", "swing height", "mid swing height", "stance height", "feet apart",
-               "right crutch out", "left crutch out")
+_ROW_LABELS = ("speed", "cycle duration", "swing height", "mid swing height", "stance height", "mid stance height",
+               "feet apart", "right crutch out", "left crutch out")
 # box-bounded variable blocks reported per coordinate
 _VARIABLE_BLOCKS = ("q", "tau", "qd", "qdd", "jerk", "taud")
 # with a FOREFOOT_GROUPS unit (models/contact/foot_layout.json) on the minimum swing height in mid-swing, the foot

@@ -25,6 +25,15 @@ class MeshSegment:
     knee_side: str | None          # knee cycle of this leg runs during this segment
     duration_guess: float
     duration_bounds: tuple[float, float]
+    widths: tuple[float, ...] | None = None  # each interval's share of the segment's duration; None: equal shares
+
+    def fractions(self) -> np.ndarray:
+        """(n,) each interval's share of the segment's duration (they sum to 1)."""
+        return np.full(self.n, 1.0 / self.n) if self.widths is None else np.asarray(self.widths, float)
+
+    def node_fractions(self) -> np.ndarray:
+        """(n+1,) where the segment's nodes lie as fractions of its duration, 0 to 1."""
+        return np.concatenate([[0.0], np.cumsum(self.fractions())])
 
 
 @dataclass(frozen=True)
@@ -50,8 +59,13 @@ class Mesh:
         """Times (N+1,) of all nodes for given segment durations, s."""
         t = [0.0]
         for seg, d in zip(self.segments, durations):
-            t.extend(t[-1] + d * (np.arange(1, seg.n + 1) / seg.n))
+            t.extend(t[-1] + d * seg.node_fractions()[1:])
         return np.array(t)
+
+    @property
+    def interval_fractions(self) -> np.ndarray:
+        """(N,) each interval's share of its segment's duration."""
+        return np.concatenate([seg.fractions() for seg in self.segments])
 
 
 # intervals per swing, per multiple support (and per leg swing, where a third number is given; else the swings
@@ -67,6 +81,9 @@ class Mesh:
 MESH_SIZES = {"coarse": (6, 1), "default": (10, 2), "fine": (20, 4), "very_fine": (40, 8),
               "dense_support": (10, 8), "dense_support_fine": (20, 16),
               "dense_support_very_fine": (40, 32), "dense_swing": (15, 16, 24), "dense_swing_fine": (30, 32, 48)}
+# meshes cut further at each crutch strike (``strike_graded``): between the nodes of the uniform clinician mesh the
+# 80 kg subject outside the tests needed 0.06 BW of pelvis force there (docs/mesh.md)
+STRIKE_GRADED = {"dense_swing_fine"}
 # this mesh is that mesh with every interval cut in two
 _HALVED = {"fine": "default", "very_fine": "fine", "dense_support_fine": "dense_support",
            "dense_support_very_fine": "dense_support_fine", "dense_swing_fine": "dense_swing"}
@@ -141,19 +158,56 @@ def _swing_split(n: int, knee_cycle_s: float, rest_max_s: float) -> tuple[int, i
     return n - n_rest, n_rest
 
 
+def _is_crutch_swing(seg: MeshSegment) -> bool:
+    """Whether a crutch is off the ground in this segment."""
+    return not all(seg.stance[c] for c in CONTACTS if c.startswith("crutch"))
+
+
+def _cut(seg: MeshSegment, which: Sequence[int]) -> MeshSegment:
+    """The segment with intervals ``which`` (indices, negative from the end) cut in two."""
+    own = seg.fractions()
+    cut = {i % seg.n for i in which}
+    widths = [w for i, f in enumerate(own) for w in ((f / 2, f / 2) if i in cut else (f,))]
+    return replace(seg, n=len(widths), widths=tuple(widths))
+
+
+def strike_graded(mesh: Mesh) -> Mesh:
+    """``mesh`` with each crutch strike's intervals cut in two: a crutch swing's last interval, and the first
+    two of the multiple support after it, where a striking crutch's contact force rises fastest."""
+    segs = list(mesh.segments)
+    out = []
+    for i, seg in enumerate(segs):
+        before = segs[i - 1]
+        if _is_crutch_swing(seg):
+            seg = _cut(seg, (-1,))
+        elif all(seg.stance.values()) and _is_crutch_swing(before):
+            seg = _cut(seg, (0, 1))
+        out.append(seg)
+    return Mesh(tuple(out))
+
+
 def build_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting,
                mesh: str = "default", duration_tolerance: float = 0.3) -> Mesh:
     """Segments for one cycle: intervals per swing and per multiple support from ``MESH_SIZES``.
 
     A leg swing is split into the knee cycle (fixed duration t_c when the knee moves) and the rest
     of the swing (free), so theta(t) falls on fixed nodes. The fine mesh is the default one with
-    every interval halved.
+    every interval halved; a mesh in ``STRIKE_GRADED`` is then cut at the crutch strikes.
     """
     if mesh not in MESH_SIZES:
         raise ValueError(f"unknown mesh {mesh!r}; choose one of {sorted(MESH_SIZES)}")
+    if mesh in STRIKE_GRADED:
+        return strike_graded(_uniform_mesh(pattern, cycle_s, knee, mesh, duration_tolerance))
+    return _uniform_mesh(pattern, cycle_s, knee, mesh, duration_tolerance)
+
+
+def _uniform_mesh(pattern: CrutchPattern, cycle_s: float, knee: KneeSetting, mesh: str,
+                  duration_tolerance: float) -> Mesh:
+    """The named mesh with equal intervals within each segment."""
     if mesh in _HALVED:
         coarser = build_mesh(pattern, cycle_s, knee, _HALVED[mesh], duration_tolerance)
-        return Mesh(tuple(replace(seg, n=2 * seg.n) for seg in coarser.segments))
+        return Mesh(tuple(replace(seg, n=2 * seg.n, widths=None if seg.widths is None else
+                                  tuple(w / 2 for w in seg.widths for _ in range(2))) for seg in coarser.segments))
     n_swing, n_support, n_leg = mesh_sizes(mesh)
     segments = []
     lo, hi = 1.0 - duration_tolerance, 1.0 + duration_tolerance
@@ -191,7 +245,7 @@ def prescribed_knees(mesh: Mesh, knee: KneeSetting) -> dict[str, np.ndarray]:
     for seg in mesh.segments:
         leg_knee = knee_for_side(knee, seg.knee_side) if seg.knee_side is not None else None
         if leg_knee is not None:
-            t = np.arange(seg.n + 1) * leg_knee.t_c / seg.n
+            t = seg.node_fractions() * leg_knee.t_c
             vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
             vals[:, -1] = 0.0  # end of the knee cycle: locked again
             out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n + 1] = vals
@@ -206,7 +260,7 @@ def prescribed_knee_midpoints(mesh: Mesh, knee: KneeSetting) -> dict[str, np.nda
     for seg in mesh.segments:
         leg_knee = knee_for_side(knee, seg.knee_side) if seg.knee_side is not None else None
         if leg_knee is not None:
-            t = (np.arange(seg.n) + 0.5) * leg_knee.t_c / seg.n
+            t = (seg.node_fractions()[:-1] + 0.5 * seg.fractions()) * leg_knee.t_c
             vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
             out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n] = vals
         k0 += seg.n

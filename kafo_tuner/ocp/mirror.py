@@ -60,7 +60,8 @@ def half_cycle_nodes(mesh: Any) -> int:
         raise ValueError("a mirrored half cycle needs an even number of mesh segments")
     half = len(segs) // 2
     for a, b in zip(segs[:half], segs[half:]):
-        same = a.n == b.n and np.allclose(a.duration_bounds, b.duration_bounds)
+        same = a.n == b.n and np.allclose(a.duration_bounds, b.duration_bounds) and np.allclose(a.fractions(),
+                                                                                                   b.fractions())
         stance = all(a.stance[c] == b.stance[mirrored_name(c)] for c in CONTACTS)
         knee = b.knee_side == {None: None, "r": "l", "l": "r"}[a.knee_side]
         if not (same and stance and knee):

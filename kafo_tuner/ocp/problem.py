@@ -413,7 +413,8 @@ class CrutchOCP:
 
         # collocation defects, scaled by the state's nominal value
         seg_of = self.mesh.segment_of_interval
-        h = ca.vertcat(*[dur[seg_of[k]] / self.mesh.segments[seg_of[k]].n for k in range(N)]).T  # 1 x N
+        frac = self.mesh.interval_fractions
+        h = ca.vertcat(*[dur[seg_of[k]] * frac[k] for k in range(N)]).T  # 1 x N
         self.h = h
         if self.constant_rates:  # Taylor polynomials, exact for a jerk constant over the interval
             J, H = phys["jerk"][:, :N], ca.repmat(h, nf, 1)
@@ -697,7 +698,8 @@ class CrutchOCP:
     def structure_key(self) -> str:
         """Everything that fixes the NLP's symbolic structure (not its bounds or parameters)."""
         m = self.model
-        segs = tuple((seg.n, tuple(sorted(seg.stance.items())), seg.knee_side) for seg in self.spec.mesh.segments)
+        segs = tuple((seg.n, tuple(sorted(seg.stance.items())), seg.knee_side, seg.widths)
+                     for seg in self.spec.mesh.segments)
         return repr((m.subject.model_dump_json(), m.device.model_dump_json(), segs, self.term_names,
                      self.spec.collocation, self.spec.symmetric, self.spec.cost_mode, self.spec.cycle_bounds_s is None,
                      None if self.spec.track_weights is None else tuple(np.round(self.spec.track_weights, 12))))

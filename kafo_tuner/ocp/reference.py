@@ -200,8 +200,8 @@ def resample(guess: Guess, source: Mesh, target: Mesh, constant_rates: bool = Fa
     def along(m: np.ndarray, rate: np.ndarray | None = None) -> np.ndarray:
         rows, k0 = [], 0
         for a, b, d in zip(source.segments, target.segments, durations):
-            src = np.linspace(0, 1, a.n + 1)
-            dst = np.linspace(0, 1, b.n + 1)[:-1]
+            src = a.node_fractions()
+            dst = b.node_fractions()[:-1]
             block = m[k0:k0 + a.n + 1]
             if rate is None:
                 rows.append(np.column_stack([np.interp(dst, src, block[:, j]) for j in range(m.shape[1])]))

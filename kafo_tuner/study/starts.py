@@ -53,7 +53,7 @@ def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, probl
             source = None
     if source is None:
         g = Guess(**{k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for k, v in vars(ref_on_mesh).items()})
-    elif [s.n for s in source.segments] == [s.n for s in problem_mesh.segments]:
+    elif [(s.n, s.widths) for s in source.segments] == [(s.n, s.widths) for s in problem_mesh.segments]:
         g = _guess_of(warm_start)
     else:
         g = resample(_guess_of(warm_start), source, problem_mesh,
