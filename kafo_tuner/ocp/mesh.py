@@ -33,7 +33,16 @@ class MeshSegment:
 
     def node_fractions(self) -> np.ndarray:
         """(n+1,) where the segment's nodes lie as fractions of its duration, 0 to 1."""
+        if self.widths is None:
+            return np.linspace(0.0, 1.0, self.n + 1)
         return np.concatenate([[0.0], np.cumsum(self.fractions())])
+
+    def node_offsets(self, duration: float) -> np.ndarray:
+        """(n+1,) node times from the segment's start for this duration, s (equal intervals: as computed before
+        widths existed, to the last bit, so that uniform meshes solve exactly as they did)."""
+        if self.widths is None:
+            return np.arange(self.n + 1) * duration / self.n
+        return self.node_fractions() * duration
 
 
 @dataclass(frozen=True)
@@ -59,7 +68,8 @@ class Mesh:
         """Times (N+1,) of all nodes for given segment durations, s."""
         t = [0.0]
         for seg, d in zip(self.segments, durations):
-            t.extend(t[-1] + d * seg.node_fractions()[1:])
+            t.extend(t[-1] + (d * (np.arange(1, seg.n + 1) / seg.n) if seg.widths is None
+                              else d * seg.node_fractions()[1:]))
         return np.array(t)
 
     @property
@@ -245,7 +255,7 @@ def prescribed_knees(mesh: Mesh, knee: KneeSetting) -> dict[str, np.ndarray]:
     for seg in mesh.segments:
         leg_knee = knee_for_side(knee, seg.knee_side) if seg.knee_side is not None else None
         if leg_knee is not None:
-            t = seg.node_fractions() * leg_knee.t_c
+            t = seg.node_offsets(leg_knee.t_c)
             vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
             vals[:, -1] = 0.0  # end of the knee cycle: locked again
             out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n + 1] = vals
@@ -260,7 +270,8 @@ def prescribed_knee_midpoints(mesh: Mesh, knee: KneeSetting) -> dict[str, np.nda
     for seg in mesh.segments:
         leg_knee = knee_for_side(knee, seg.knee_side) if seg.knee_side is not None else None
         if leg_knee is not None:
-            t = (seg.node_fractions()[:-1] + 0.5 * seg.fractions()) * leg_knee.t_c
+            t = ((np.arange(seg.n) + 0.5) * leg_knee.t_c / seg.n if seg.widths is None
+                 else (seg.node_fractions()[:-1] + 0.5 * seg.fractions()) * leg_knee.t_c)
             vals = np.vstack([leg_knee.theta(t), leg_knee.theta_dot(t), leg_knee.theta_ddot(t)])
             out[f"knee_angle_{seg.knee_side}"][:, k0:k0 + seg.n] = vals
         k0 += seg.n

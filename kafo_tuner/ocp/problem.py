@@ -413,8 +413,9 @@ class CrutchOCP:
 
         # collocation defects, scaled by the state's nominal value
         seg_of = self.mesh.segment_of_interval
-        frac = self.mesh.interval_fractions
-        h = ca.vertcat(*[dur[seg_of[k]] * frac[k] for k in range(N)]).T  # 1 x N
+        segs, frac = self.mesh.segments, self.mesh.interval_fractions
+        h = ca.vertcat(*[dur[seg_of[k]] / segs[seg_of[k]].n if segs[seg_of[k]].widths is None
+                         else dur[seg_of[k]] * frac[k] for k in range(N)]).T  # 1 x N
         self.h = h
         if self.constant_rates:  # Taylor polynomials, exact for a jerk constant over the interval
             J, H = phys["jerk"][:, :N], ca.repmat(h, nf, 1)
