@@ -39,12 +39,21 @@ def test_continued_from_the_default_mesh_and_reports_that_stage(pred):
     assert pred.solve_time_s > stage["solve_time_s"] > 0
 
 
-def test_halving_the_interval_moves_the_locked_knee_little(pred):
-    """Mesh convergence of the locked knee: every measure within 5 % of the default mesh's (2.1 % measured)."""
+# The default mesh is a preview: halving it moves the swing's shape (clearance, hip ROM) by up to 10.6 % in the mesh
+# study (docs/mesh.md, full cycle 10/2 -> 20/4), and its locked knee has two fine-mesh optima whose clearances differ
+# by about 10 %; which one a refinement reaches follows its start down to round-off. Timing is resolved on it.
+# The clinician mesh's 5 % halving criterion is asserted in test_predict_converged_mesh.py.
+SHAPE_LIMIT = 0.15   # clearance and hip ROM
+TIMING_LIMIT = 0.05  # stride and cadence
+
+
+def test_halving_the_interval_moves_the_locked_knee_within_the_preview_meshs_error(pred):
+    """Mesh convergence of the preview mesh's locked knee: timing within 5 %, the swing's shape within 15 %."""
     coarse = _values(ClinicalMeasures.model_validate(pred.extra["stages"][-1]["measures"]))
     fine = _values(pred.measures)
     changes = {k: abs(fine[k] - coarse[k]) / abs(coarse[k]) for k in fine}
-    assert max(changes.values()) < 0.05, changes
+    assert max(changes["stride"], changes["cadence"]) < TIMING_LIMIT, changes
+    assert max(changes.values()) < SHAPE_LIMIT, changes
 
 
 def test_refinement_stayed_with_the_default_mesh_optimum(pred):

@@ -4,7 +4,7 @@ named mesh sizes and their halvings, and the knees' prescribed motion on the nod
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -76,6 +76,10 @@ class Mesh:
     def interval_fractions(self) -> np.ndarray:
         """(N,) each interval's share of its segment's duration."""
         return np.concatenate([seg.fractions() for seg in self.segments])
+
+
+# lays out a problem's mesh for a knee setting and a mesh name (its tolerances fixed)
+MeshFor = Callable[[KneeSetting, str], Mesh]
 
 
 # intervals per swing, per multiple support (and per leg swing, where a third number is given; else the swings

@@ -16,7 +16,7 @@ from ..gait.measures import measures_between_nodes
 from ..model.crutch_model import CrutchModel, build_model
 from ..ocp.problem import (Bounds, GRF_SLICES, HIPS, KNEES, CrutchOCP, Guess, NodeFunctions, ProblemSpec, build_mesh,
                   default_bounds, rates_from_states)
-from ..ocp.mesh import holds_crutch_stance, locked_start_mesh
+from ..ocp.mesh import Mesh, MeshFor, holds_crutch_stance, locked_start_mesh
 from ..gait.patterns import CONTACTS, load_pattern
 from .check import (CHECK_LIMITS, _knee_targets, _point_errors, between_node_errors,  # noqa: F401
                     independent_check, infeasibility_evidence, torques_over_bounds)
@@ -137,7 +137,7 @@ def predict(subject: Subject, device: Device | None = None, knee: KneeSetting = 
     inputs = _Inputs(subject, device, pattern, progress, cost, reference, observed, formulation, log)
     warm_start, staged = _staged_start(inputs, knee, settings, warm_start)
     p = _problem(inputs, knee, settings)
-    start = _initial_guess(warm_start, p.ref_on_mesh, p.pat, p.spec.mesh, p.cycle_s, settings.collocation)
+    start = _initial_guess(warm_start, p.ref_on_mesh, p.mesh_for, p.spec.mesh, settings.collocation)
     x0 = p.ocp.pack(start)
     log(f"predict: {p.ocp.x.shape[0]} variables, {p.ocp.g.shape[0]} constraints, knee {describe_setting(knee)}, "
         f"{settings.describe()}")
@@ -274,6 +274,7 @@ class _Problem:
     spec: ProblemSpec
     ocp: CrutchOCP
     ref_on_mesh: Guess
+    mesh_for: MeshFor  # this problem's mesh for another knee setting or mesh name (a start's, a coarser solve's)
 
 
 def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Problem:
@@ -289,7 +290,10 @@ def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Pr
     targets = gait_targets(model, pat, observed)
     ref_mesh = build_mesh(pat, targets.cycle_s, None, ref.mesh)
     phase_tol = phase_tolerance(form.timing_tolerance)
-    problem_mesh = build_mesh(pat, targets.cycle_s, knee, settings.mesh, phase_tol)
+
+    def mesh_for(k: KneeSetting, name: str) -> Mesh:
+        return build_mesh(pat, targets.cycle_s, k, name, phase_tol)
+    problem_mesh = mesh_for(knee, settings.mesh)
     limits = hip_limits(ref, subject.hip_capacity, symmetric=not observed_is_asymmetric(observed))
     bounds = timing_bounds(default_bounds(model, device.knee_motor_peak_torque_nm, limits), targets,
                            form.timing_tolerance)
@@ -299,7 +303,7 @@ def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Pr
                        cost=dict(inputs.cost or form.cost), q_track=None, tau_track=None,
                        collocation=settings.collocation, symmetric=settings.symmetric, cost_mode=form.cost_mode,
                        cycle_bounds_s=cycle_bounds(targets, form.timing_tolerance))
-    locked_mesh = build_mesh(pat, targets.cycle_s, None, settings.mesh, phase_tol)
+    locked_mesh = mesh_for(None, settings.mesh)
     ref_on_mesh = resample(ref.guess, ref_mesh, locked_mesh)
     if settings.collocation == "constant_rates":  # the reference was solved with trapezoidal rates
         ref_on_mesh = rates_from_states(ref_on_mesh, locked_mesh.node_times(ref_on_mesh.durations))
@@ -311,7 +315,7 @@ def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Pr
     locked_spec = replace(spec, mesh=locked_mesh, knee=None, symmetric=False)
     locked = ocp if is_locked_setting(knee) and not settings.symmetric else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(reference_term_scales(locked, ref_on_mesh))
-    return _Problem(model, nodes, pat, observed, targets.cycle_s, limits, spec, ocp, ref_on_mesh)
+    return _Problem(model, nodes, pat, observed, targets.cycle_s, limits, spec, ocp, ref_on_mesh, mesh_for)
 
 
 def _retry_with_coarse_multipliers(coarse: Prediction, out, p: _Problem, x0: np.ndarray, settings: SolveSettings,
@@ -320,7 +324,7 @@ def _retry_with_coarse_multipliers(coarse: Prediction, out, p: _Problem, x0: np.
     solution's multipliers (None when it has none that map). They held the locked knee (fine -> very_fine)
     at +3.7 % where IPOPT's own start ended at +70 % and a small barrier at +540 %; they are not the first
     choice, since default -> fine they moved the measures by 7 % where IPOPT's own start moved them by 2.1 %."""
-    lam_g, lam_x = _halved_multipliers(coarse, p.model, p.spec, p.pat, p.cycle_s, p.ocp, p.nodes)
+    lam_g, lam_x = _halved_multipliers(coarse, p.model, p.spec, p.mesh_for, p.ocp, p.nodes)
     if lam_g is None:
         return None
     log(f"predict: objective {out.objective:.4g} is {100 * _objective_rise(coarse, out.objective):.0f} % above the "
@@ -387,6 +391,7 @@ def _assemble(model: CrutchModel, ocp: CrutchOCP, sol: Guess, out, subject: Subj
                "jerk": sol.jerk.tolist(), "taud": sol.taud.tolist(), "objective": out.objective,
                "max_constraint_violation": out.max_violation, "term_scales": ocp.term_scales,
                "collocation": ocp.spec.collocation, "symmetric": ocp.spec.symmetric,
+               "segment_intervals": [seg.n for seg in ocp.spec.mesh.segments],
                "midpoints": None if sol.mid is None else {k: v.tolist() for k, v in sol.mid.items()},
                # IPOPT multipliers of the scaled problem: a neighbouring setting warm-starts from them
                "multipliers": {"lam_g": out.lam_g.tolist(), "lam_x": out.lam_x.tolist()}})

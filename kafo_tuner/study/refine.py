@@ -22,7 +22,7 @@ import numpy as np
 from dataclasses import replace
 
 from ..gait.knee import KneeSetting, knee_setting_from_dict
-from ..ocp.mesh import MESH_SIZES, build_mesh
+from ..ocp.mesh import MESH_SIZES, MeshFor
 from ..model.crutch_model import CrutchModel
 from ..ocp.problem import CrutchOCP, NodeFunctions, ProblemSpec, RowBlock
 from .prediction import Prediction
@@ -105,13 +105,13 @@ def halved_bound_multipliers(coarse: CrutchOCP, fine: CrutchOCP, lam_x: np.ndarr
     return out
 
 
-def _halved_multipliers(coarse: Prediction, model: CrutchModel, spec: ProblemSpec, pat, cycle_s: float,
+def _halved_multipliers(coarse: Prediction, model: CrutchModel, spec: ProblemSpec, mesh_for: MeshFor,
                         ocp: CrutchOCP, nodes: NodeFunctions) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The coarse solution's multipliers on this problem, when its mesh halves the coarse one (else None)."""
     mult = coarse.extra.get("multipliers") or {}
     if not mult or coarse.mesh not in MESH_SIZES:
         return None, None
-    coarse_spec = replace(spec, mesh=build_mesh(pat, cycle_s, knee_setting_from_dict(coarse.knee), coarse.mesh))
+    coarse_spec = replace(spec, mesh=mesh_for(knee_setting_from_dict(coarse.knee), coarse.mesh))
     coarse_ocp = CrutchOCP(model, coarse_spec, nodes)
     lam_g, lam_x = np.asarray(mult["lam_g"], float), np.asarray(mult["lam_x"], float)
     if lam_g.shape != (coarse_ocp.g.shape[0],) or lam_x.shape != (coarse_ocp.x.shape[0],):

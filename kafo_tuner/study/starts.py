@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..gait.knee import knee_setting_from_dict
-from ..ocp.mesh import MESH_SIZES, build_mesh
+from ..ocp.mesh import MESH_SIZES, Mesh, MeshFor
 from ..ocp.problem import CrutchOCP, Guess, rates_from_states
 from ..gait.patterns import CONTACTS
 from .prediction import Prediction
@@ -41,15 +41,19 @@ def _guess_of(pred: Prediction) -> Guess:
                  {k: np.asarray(v, float) for k, v in mid.items()} if mid else None)
 
 
-def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, pat, problem_mesh,
-                   cycle_s: float, collocation: str = "trapezoidal") -> Guess:
+def _initial_guess(warm_start: Prediction | None, ref_on_mesh: Guess, mesh_for: MeshFor, problem_mesh: Mesh,
+                   collocation: str = "trapezoidal") -> Guess:
     """The reference on this mesh, or a previous prediction's nodes, interpolated segment by segment
     when its mesh is laid out otherwise (another mesh, or a swing split differently by another t_c).
-    For ``constant_rates`` a start from another scheme gets its rates from its node differences."""
+    ``mesh_for`` lays out the start's mesh as this problem would; a start solved on another layout (its
+    ``segment_intervals``) is not used. For ``constant_rates`` a start from another scheme gets its rates
+    from its node differences."""
     source = None
     if warm_start is not None and warm_start.mesh in MESH_SIZES:
-        source = build_mesh(pat, cycle_s, knee_setting_from_dict(warm_start.knee), warm_start.mesh)
-        if len(source.segments) != len(problem_mesh.segments) or source.n_intervals + 1 != warm_start.q.shape[0]:
+        source = mesh_for(knee_setting_from_dict(warm_start.knee), warm_start.mesh)
+        sizes = warm_start.extra.get("segment_intervals")
+        if len(source.segments) != len(problem_mesh.segments) or source.n_intervals + 1 != warm_start.q.shape[0] \
+                or (sizes is not None and list(sizes) != [seg.n for seg in source.segments]):
             source = None
     if source is None:
         g = Guess(**{k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for k, v in vars(ref_on_mesh).items()})
