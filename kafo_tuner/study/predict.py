@@ -8,7 +8,7 @@ torque / hip capacity) -> this problem, warm-started from the reference or a pre
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 from ..gait.knee import KneeSetting, PerLegKnee, describe_setting, is_locked_setting, knee_setting_from_dict
@@ -267,9 +267,7 @@ class _Problem:
 
     model: CrutchModel
     nodes: NodeFunctions
-    pat: Any
     observed: ObservedGait | None
-    cycle_s: float
     limits: dict[str, list[float]]
     spec: ProblemSpec
     ocp: CrutchOCP
@@ -315,7 +313,7 @@ def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Pr
     locked_spec = replace(spec, mesh=locked_mesh, knee=None, symmetric=False)
     locked = ocp if is_locked_setting(knee) and not settings.symmetric else CrutchOCP(model, locked_spec, nodes)
     ocp.set_term_scales(reference_term_scales(locked, ref_on_mesh))
-    return _Problem(model, nodes, pat, observed, targets.cycle_s, limits, spec, ocp, ref_on_mesh, mesh_for)
+    return _Problem(model, nodes, observed, limits, spec, ocp, ref_on_mesh, mesh_for)
 
 
 def _retry_with_coarse_multipliers(coarse: Prediction, out, p: _Problem, x0: np.ndarray, settings: SolveSettings,
