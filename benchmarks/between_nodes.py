@@ -3,7 +3,7 @@
 Solves the default SCI subject's locked knee (and with ``--ka`` that setting from it) on each mesh named, or reads
 saved predictions (``Prediction.write_json``), and prints ``check_prediction``'s between-node figures relative to
 body weight (forces) and body weight x height (moments, torques), the bound of each (check.BETWEEN_NODE_LIMITS)
-and whether the check passes. "converged" is the clinician preset (dense_swing_fine, symmetric, tolerance 1e-8).
+whether the check passes and how long the check took (seconds, the second of two runs). "converged" is the clinician preset (dense_swing_fine, symmetric, tolerance 1e-8).
 Run: python benchmarks/between_nodes.py [--meshes coarse default converged] [--ka 30] [--save DIR] [--json FILE ...]
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 from kafo_tuner import KneeTrajectory, Prediction, SolveSettings, Subject, check_prediction, predict
@@ -25,10 +26,13 @@ def _solve(mesh: str, knee, warm):
 
 
 def _row(label: str, pred: Prediction) -> str:
+    check_prediction(pred)  # the first builds the model
+    started = time.perf_counter()
     check = check_prediction(pred)
+    took = time.perf_counter() - started
     between = check["between_nodes"]
     cells = "  ".join(f"{between[k]:>9.4f}" for k in BETWEEN_NODE_LIMITS)
-    return f"{label:<28}{pred.q.shape[0] - 1:>6}  {cells}  {'passed' if check['passed'] else 'FAILED'}"
+    return f"{label:<28}{pred.q.shape[0] - 1:>6}  {cells}  {'passed' if check['passed'] else 'FAILED':<7}{took:>6.2f}"
 
 
 def main() -> None:
@@ -38,7 +42,7 @@ def main() -> None:
     ap.add_argument("--save", type=Path, default=None, help="write each solved prediction here as JSON")
     ap.add_argument("--json", nargs="*", type=Path, default=[], help="saved predictions to check instead of solving")
     args = ap.parse_args()
-    print(f"{'prediction':<28}{'N':>6}  " + "  ".join(f"{k:>9.9}" for k in BETWEEN_NODE_LIMITS) + "  check")
+    print(f"{'prediction':<28}{'N':>6}  " + "  ".join(f"{k:>9.9}" for k in BETWEEN_NODE_LIMITS) + "  check    s")
     print(f"{'bound':<28}{'':>6}  " + "  ".join(f"{v:>9.4f}" for v in BETWEEN_NODE_LIMITS.values()))
     for path in args.json:
         print(_row(path.stem, Prediction.from_dict(json.loads(path.read_text()))))

@@ -83,6 +83,10 @@ def test_points_and_momenta_match_pinocchio(sci_model):
             np.testing.assert_allclose(V[:, k], model.point_velocity(name, q, qd), atol=1e-12)
         qp, vp = model.to_pin(q), model.to_pin(qd)
         pin.forwardKinematics(model.pin, data, qp, vp)
+        for k, name in enumerate(names):  # every point read from one kinematics pass (the check's way)
+            p, v = model.point_state(data, name)
+            np.testing.assert_allclose(p, P[:, k], atol=1e-12)
+            np.testing.assert_allclose(v, V[:, k], atol=1e-12)
         L = np.array(symbolic_model(model).segment_angular_momenta(q, qd))
         for k, body in enumerate(symbolic_model(model).body_names):
             jid = model.pin.getJointId(body)

@@ -20,7 +20,7 @@ from kafo_tuner.ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from kafo_tuner.study.sweep import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, RULE, InlineRunner, SettingResult, StartRecord,
                               SweepGrid, SweepWarning, Thresholds, _LOCKED_PARAMS, _Solved, _State, _after_second_start,
                               _start_record, csv_rows, expand_grid, keep_best, kept_locked_start, measure_spread,
-                              needs_second_start, planned_predictions, other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
+                              needs_route_start, needs_second_start, planned_predictions, other_locked_route, recommend, require_valid, restart_starts, route_start, second_start,
                               spread_text, sweep)
 from kafo_tuner.study.restarts import SAME_OPTIMUM_REL
 from kafo_tuner.study.runners import PoolRunner
@@ -388,14 +388,12 @@ def test_restarts_approach_every_setting_from_the_reference_and_the_other_side()
     # only the locked knee goes by the finer mesh (one solve per sweep, and every change is against it)
     assert all(s.via_mesh is None for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg",
                                                             solved, "dense_support_fine"))
-    # the clinician mesh's locked knee came from dense_support_fine's: again from the reference through the mesh it
-    # halves, the route its first solve did not take (a sweep offers no finer mesh there)
+    # the clinician mesh's locked knee came from dense_support_fine's: the route through the mesh it halves is a
+    # fallback (needs_route_start), never one of the planned starts
     assert other_locked_route("dense_swing_fine") == "dense_swing" and other_locked_route("dense_support_fine") is None
     assert locked_start_mesh("dense_swing_fine") == "dense_support_fine"
-    other = restart_starts("locked", _LOCKED_PARAMS, "reference", solved, None, "dense_swing")
-    assert other[1] == ("the reference through the dense_swing mesh", None, "dense_swing")
-    assert all(s.via_mesh is None for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "k_a=20 deg",
-                                                            solved, None, "dense_swing"))
+    assert route_start("dense_swing") == ("the reference through the dense_swing mesh", None, "dense_swing")
+    assert all(s.via_mesh is None for s in restart_starts("locked", _LOCKED_PARAMS, "reference", solved))
     # a grid of one setting, first solved from the locked knee: the reference is the only other start there is
     alone = [_solved("locked", None), _solved("k_a=30 deg", 30)]
     assert [s.label for s in restart_starts("k_a=30 deg", params["k_a=30 deg"], "locked", alone)] == ["reference"]
@@ -409,10 +407,21 @@ def test_the_planned_total_counts_every_start_restart_starts_gives_when_all_conv
     solved = [_solved("locked", None)] + [_solved(f"k_a={20 + 10 * i} deg", 20 + 10 * i) for i in range(n_settings)]
     finer = {"coarse": None, "dense_support": "dense_support_fine", "dense_swing_fine": None}[mesh]
     first_start = {s.label: "reference" if i == 0 else solved[i - 1].label for i, s in enumerate(solved)}  # as a sweep chains them
-    restarts = sum(len(restart_starts(s.label, s.params, first_start[s.label], solved, finer, other_locked_route(mesh)))
+    restarts = sum(len(restart_starts(s.label, s.params, first_start[s.label], solved, finer))
                    for s in solved)
     assert planned_predictions(n_settings, restarts=True, mesh=mesh) == 1 + n_settings + restarts
     assert planned_predictions(n_settings, restarts=False, mesh=mesh) == 1 + n_settings
+
+
+def test_the_locked_knees_route_start_is_taken_when_its_first_solve_gives_nothing_to_compare_against():
+    """The fallback route: when the first solve is not usable or a bound decides one of its measures."""
+    good = {"converged": True, "usable": True, "bound_limited": [], "infeasible_reason": None}
+    assert not needs_route_start(good)
+    assert needs_route_start(None)
+    assert needs_route_start({**good, "usable": False})  # fails the check
+    assert needs_route_start({**good, "converged": False})
+    assert needs_route_start({**good, "infeasible_reason": "locally infeasible"})
+    assert needs_route_start({**good, "bound_limited": ["stride_length_m"]})
 
 
 def _record(start: str, objective: float | None, usable: bool, clear_m: float, hip_deg: float) -> StartRecord:
@@ -642,38 +651,51 @@ class _Timed(PoolRunner):
         return fut
 
 
-@pytest.mark.slow  # real solves in two worker processes: slow tier
-@needs_engine
-def test_the_locked_knees_route_start_runs_beside_its_first_solve_and_is_solved_once(sci, tmp_path, monkeypatch):
-    # the route start exists on the clinician mesh only (dense_swing); here it is given a coarse route, and the
-    # sweep another tolerance, so that every solve is fresh
+def _sweep_with_a_coarse_route(sci, tmp_path, monkeypatch, needed: bool):
+    """A k_a 30 sweep with restarts in two workers whose locked knee has a coarse route start, taken when
+    ``needed`` (the route exists on the clinician mesh only; another tolerance, so that every solve is fresh)."""
     from kafo_tuner.study import restarts as restarts_module, sweep as sweep_module
 
     for module in (sweep_module, restarts_module):
         monkeypatch.setattr(module, "other_locked_route", lambda mesh: "coarse")
-    settings = RESTARTS.but(tolerance=2e-4)
+    monkeypatch.setattr(sweep_module, "needs_route_start", lambda first: needed)
     runner, events = _Timed(), []
     try:
-        result = sweep(sci, Device(), {"k_a": [30]}, settings=settings, store=ResultStore(tmp_path), runner=runner,
+        result = sweep(sci, Device(), {"k_a": [30]}, settings=RESTARTS.but(tolerance=2e-4),
+                       store=ResultStore(tmp_path), runner=runner,
                        progress=lambda e: events.append(e) if e.kind != "iteration" else None)
     finally:
         runner.close()
+    return runner, result, events
+
+
+@pytest.mark.slow  # real solves in two worker processes: slow tier
+@needs_engine
+def test_the_locked_knees_fallback_route_runs_beside_the_settings_and_is_solved_once(sci, tmp_path, monkeypatch):
+    # the first solve taken to need the fallback
+    runner, result, events = _sweep_with_a_coarse_route(sci, tmp_path, monkeypatch, needed=True)
     names = [name for name, _, _ in runner.log]
     route = "locked via coarse"
     assert names.count(route) == 1  # taken up by the restarts, not solved again
     first, beside = runner.log[0], runner.log[names.index(route)]
-    assert first[0] == "locked via None" and names.index(route) == 1
-    assert beside[1] < first[2].finished_at  # submitted while the locked knee's first solve ran
+    setting = runner.log[names.index("k_a=30 via None")]
+    assert first[0] == "locked via None"
+    assert first[2].finished_at <= beside[1] < setting[2].finished_at  # after the first solve, beside the setting
     base = result.baseline
     starts = [r.start for r in base.starts]
     assert starts[0] == "reference" and starts.count(route_start("coarse").label) == 1, starts
     assert all(r.converged for r in base.starts) and sum(r.kept for r in base.starts) == 1
-    # one total from the first report, every solve counted once
-    # one total from the first report, every solve counted once; one more start for the setting when the locked knee
-    # keeps an optimum other than its first solve (the setting starts again from it)
+    # every solve counted once; one more start for the setting when the locked knee keeps an optimum other than
+    # its first solve (the setting starts again from it); the fallback is not planned, so it raises the total
     kept_base = next(r for r in base.starts if r.kept)
     extra = int(_another_optimum(base.starts[0], kept_base))
     assert [r.start for r in result.settings[0].starts].count(f"locked ({kept_base.start})") == extra
-    total = planned_predictions(1, restarts=True, mesh=settings.mesh) + extra
-    assert {e.total for e in events} <= {total - extra, total} and \
-        [e.done for e in events if e.kind == "finished"] == list(range(1, total + 1))
+    assert [e.done for e in events if e.kind == "finished"] == list(range(1, len(runner.log) + 1))
+
+
+@pytest.mark.slow  # real solves in two worker processes: slow tier
+@needs_engine
+def test_the_locked_knees_route_start_is_not_solved_when_its_first_solve_is_an_answer(sci, tmp_path, monkeypatch):
+    runner, result, _ = _sweep_with_a_coarse_route(sci, tmp_path, monkeypatch, needed=False)
+    assert "locked via coarse" not in [name for name, _, _ in runner.log]
+    assert route_start("coarse").label not in [r.start for r in result.baseline.starts]

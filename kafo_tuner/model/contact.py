@@ -72,6 +72,7 @@ def _raw_parameters() -> dict[str, Any]:
     return load_json("contact/parameters.json")
 
 
+@lru_cache(maxsize=None)  # frozen, from a file read once: the check calls these per point
 def foot_unit_parameters(group: str) -> FootUnitParameters:
     """Parameters of a foot-unit group ('heel', 'midfoot', 'metatarsal', 'toes')."""
     groups = _raw_parameters()["foot_units"]["groups"]
@@ -83,6 +84,7 @@ def foot_unit_parameters(group: str) -> FootUnitParameters:
                               friction=float(g["friction_coefficient"]))
 
 
+@lru_cache(maxsize=None)  # frozen, from a file read once: the check calls these per point
 def crutch_tip_parameters() -> CrutchTipParameters:
     """Parameters of the crutch-tip sphere contact (the radius is a device parameter)."""
     t = _raw_parameters()["crutch_tip"]
@@ -90,6 +92,7 @@ def crutch_tip_parameters() -> CrutchTipParameters:
                                friction=float(t["friction_coefficient"]))
 
 
+@lru_cache(maxsize=None)  # frozen, from a file read once: the check calls these per point
 def smoothing_parameters() -> SmoothingParameters:
     """Smoothing constants shared by all contacts."""
     s = _raw_parameters()["smoothing"]

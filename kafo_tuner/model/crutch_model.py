@@ -166,6 +166,15 @@ class CrutchModel:
         v_local = self.data.v[jid]
         return self.data.oMi[jid].rotation @ (v_local.linear + np.cross(v_local.angular, p.offset))
 
+    def point_state(self, data: pin.Data, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position (m) and velocity (m/s) of a named point, read from ``data`` after
+        ``pinocchio.forwardKinematics`` with velocities: one kinematics pass serves every point."""
+        p = self.points[name]
+        jid = self.pin.getJointId(p.joint)
+        frame = data.oMi[jid]
+        v_local = data.v[jid]
+        return frame.act(p.offset), frame.rotation @ (v_local.linear + np.cross(v_local.angular, p.offset))
+
     def summary(self) -> str:
         """Human-readable description: segments with masses, coordinates, named points."""
         lines = [f"kafo-tuner model: {self.subject.sex}, {self.subject.mass_kg:g} kg, "

@@ -146,8 +146,9 @@ def coarser_mesh(mesh: str) -> str | None:
 # Where a locked knee solved from the reference starts when it is not the mesh it halves: the clinician mesh's
 # from dense_support_fine's (2026-12-22, SCI subject, half cycle, 1e-8). Through dense_swing it ended at objective
 # 1.2609 and failed the check between nodes (crutch force 0.077 BW); through dense_support_fine at 1.2272 and
-# passed (0.041 BW), as the warm chain of docs/mesh.md had (1.2277). The route through dense_swing stays one of a
-# sweep's further starts (restarts.restart_starts): of the starts, the lowest optimum that passes the check is kept.
+# passed (0.041 BW), as the warm chain of docs/mesh.md had (1.2277). A sweep takes the route through dense_swing as a
+# fallback when that first solve is no answer (restarts.needs_route_start); of the starts, the lowest optimum that
+# passes the check is kept.
 _LOCKED_START = {"dense_swing_fine": "dense_support_fine"}
 
 

@@ -77,19 +77,19 @@ def point_errors(model: CrutchModel, data, q: np.ndarray, qd: np.ndarray, qdd: n
         F = np.asarray(grf[sl.start:sl.start + 3], float)
         moment_mismatch = 0.0
         if c.startswith("foot"):
-            mid = model.point_position(model.foot_mid_name(side), q)
+            mid, _ = model.point_state(data, model.foot_mid_name(side))
             M = grf[sl.start + 3:sl.start + 6] + np.cross(mid, F)
             model_f, model_m = np.zeros(3), np.zeros(3)
             for n in model.foot_unit_names(side):
-                p = model.point_position(n, q)
-                f = foot_unit_force(model.foot_unit_group(n), p, model.point_velocity(n, q, qd))
+                p, v = model.point_state(data, n)
+                f = foot_unit_force(model.foot_unit_group(n), p, v)
                 model_f += f
                 model_m += np.cross(p - mid, f)
             moment_mismatch = float(np.max(np.abs(model_m - grf[sl.start + 3:sl.start + 6])))
         else:
-            tip = model.point_position(model.crutch_tip_name(side), q)
+            tip, v = model.point_state(data, model.crutch_tip_name(side))
             M = np.cross(tip - np.array([0.0, radius, 0.0]), F)
-            model_f = crutch_tip_force(radius, tip, model.point_velocity(model.crutch_tip_name(side), q, qd))
+            model_f = crutch_tip_force(radius, tip, v)
         if on_ground[c]:
             err["contact_force_mismatch_n"] = max(err["contact_force_mismatch_n"], float(np.max(np.abs(model_f - F))))
             err["contact_moment_mismatch_nm"] = max(err["contact_moment_mismatch_nm"], moment_mismatch)

@@ -56,18 +56,30 @@ def other_locked_route(mesh: str) -> str | None:
 
 def route_start(route: str) -> Start:
     """The locked knee's further start from the reference through the mesh ``route`` (``other_locked_route``):
-    it needs no other solve, so a sweep starts it beside the locked knee's first solve."""
+    it needs no other solve, so a sweep starts it beside the knee settings' first solves."""
     return Start(f"the reference through the {route} mesh", None, route)
 
 
+def needs_route_start(first: Mapping[str, Any] | None) -> bool:
+    """Whether the locked knee's first solve leaves a sweep nothing to compare the settings against: it is not
+    usable (unconverged, infeasible, failing the check) or a bound decides one of its measures.
+
+    Of a subject without a stored reference (80 kg, clinician path, 2026-12-23), the first solve had its stride on
+    the lower bound and the route start was kept (stride 0.54 m). Since the stance crutches are held and the mesh
+    is cut at the strikes it tied or lost on all three subjects measured (docs/performance.md), at about 330 s of
+    a core, so a sweep takes it only when this says so."""
+    return first is None or not (first.get("converged") and first.get("usable")) \
+        or bool(first.get("infeasible_reason")) or bool(first.get("bound_limited"))
+
+
 def restart_starts(label: str, params: Mapping[str, float], first_start: str,
-                   solved: list[_Solved], finer_mesh: str | None = None, other_route: str | None = None) -> list[Start]:
+                   solved: list[_Solved], finer_mesh: str | None = None) -> list[Start]:
     """The further starts of one prediction.
 
     The locked knee starts again from the nearest knee setting; given ``finer_mesh`` (the mesh that
     halves the sweep's), from its own solution solved on that mesh and brought back: on ``dense_support``,
-    of a sweep's starts only that one reached a locked-knee optimum that survives halving; given ``other_route``
-    (``other_locked_route``), from the reference through that mesh, the route its first solve did not take. A knee setting
+    of a sweep's starts only that one reached a locked-knee optimum that survives halving (the route its first
+    solve did not take, ``route_start``, is a fallback: ``needs_route_start``). A knee setting
     starts again from the locked knee and from the nearest other setting, so it is approached from both
     sides of the grid;
     the reference only when there is no other start. (From the reference, k_a = 30 deg on the
@@ -82,8 +94,6 @@ def restart_starts(label: str, params: Mapping[str, float], first_start: str,
         if finer_mesh is not None:
             own = next((s.prediction for s in solved if s.label == label and s.converged), None)
             starts.append(Start(f"the {finer_mesh} mesh", own, finer_mesh))
-        if other_route is not None:
-            starts.append(route_start(other_route))
         return starts
     starts = [Start(s.label, s.prediction) for s in usable if s.label == BASELINE_LABEL]
     if near is not None:
@@ -123,7 +133,7 @@ def planned_predictions(n_settings: int, restarts: bool = False, mesh: str = "de
     total = 1 + n_settings
     if restarts:
         # the locked knee's further starts
-        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES) + (other_locked_route(mesh) is not None)
+        total += (n_settings >= 1) + (finer_mesh(mesh) in MESHES)
         if n_settings >= 1:  # the first setting: a neighbour (or the reference); the others: the locked knee and
             total += 1 + (n_settings - 1) * (1 + (n_settings >= 3))  # a neighbour other than the one they came from
     return total

@@ -37,7 +37,8 @@ from ..ocp.settings import DEFAULT_TOLERANCE, SolveSettings
 from ..model.subject import Device, Subject
 # the grid, results, runners and restarts live in their own modules; their public names are kept here too
 from .restarts import (_LOCKED_PARAMS, Start, _distance, _Solved, _start_record, keep_best,  # noqa: F401
-                       kept_locked_start, kept_pool, measure_spread, needs_second_start, other_locked_route,
+                       kept_locked_start, kept_pool, measure_spread, needs_route_start, needs_second_start,
+                       other_locked_route,
                        planned_predictions, restart_starts, route_start, second_start, spread_text)
 from .sweep_grid import (DEFAULT_PATTERN, KNEE_DEFAULTS, MAX_SETTINGS, MESHES, PARAMETERS, LegGrid,  # noqa: F401
                          PlannedSetting, SweepGrid, Thresholds, expand_grid, require_valid)
@@ -89,7 +90,7 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
     A knee setting's start from the locked knee waits until the locked knee's own starts are solved: it starts from
     the locked knee that is kept (``kept_locked_start``), which need not be the one the settings were first solved
     from. Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
-    ``extra["spread"]``. ``early``: the locked knee's starts already submitted beside its first solve (future ->
+    ``extra["spread"]``. ``early``: the locked knee's fallback start already submitted beside the settings (future ->
     start label), taken up here instead of solved again. Returns True if the sweep was stopped meanwhile.
     """
     from ..ocp.problem import finer_mesh  # the solver's modules load only where a sweep solves
@@ -104,7 +105,9 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
         if key == key_of(knee, True):
             continue  # read back as the best of its starts
         params = _LOCKED_PARAMS if plan is None else plan.parameters
-        starts = restart_starts(label, params, warm_label or "reference", state.solved, finer, route)
+        starts = restart_starts(label, params, warm_label or "reference", state.solved, finer)
+        if label == BASELINE_LABEL and route is not None:  # the fallback started beside the settings, if it was
+            starts += [route_start(route)] if route_start(route).label in (early or {}).values() else []
         if label != BASELINE_LABEL:
             locked = [st for st in starts if st.label == BASELINE_LABEL]
             from_locked.append((label, locked[0] if locked else None))
@@ -429,13 +432,15 @@ def sweep(subject: Subject, device: Device | None = None,
                 continue
             finish(plan, key, outcome, False, warm_label)
 
-    early: dict[Any, str] = {}  # future -> start: the locked knee's starts that run beside its first solve
+    early: dict[Any, str] = {}  # future -> start: the locked knee's fallback start, beside the settings
 
-    def launch_early() -> None:
-        """Start the locked knee's further start that needs no other solve (``route_start``) on a core its first
-        solve leaves idle; the restarts take it up. Not when the locked knee's best is stored already."""
+    def launch_fallback() -> None:
+        """Start the locked knee's route start (``route_start``) when its first solve is no answer to compare
+        against (``needs_route_start``); the restarts take it up. Not when the locked knee's best is stored."""
         route = other_locked_route(mesh)
-        if not restarts or route is None or runner.capacity < 2 or store.get_prediction_dict(key_of(None, True)):
+        base = outcomes.get(BASELINE_LABEL)
+        if not restarts or route is None or base is None or base[0] is not None \
+                or store.get_prediction_dict(key_of(None, True)) or not needs_route_start(base[2]):
             return
         start = route_start(route)
         if store.get_prediction_dict(key_of(None, start=start.label)) is None:
@@ -453,10 +458,10 @@ def sweep(subject: Subject, device: Device | None = None,
     try:
         if not stopping():
             launch(None)
-            launch_early()
             while state.running and not cancelled:  # the baseline first: every setting starts from it
                 collect(poll)
                 cancelled = stopping()
+            launch_fallback()
             while (state.todo or state.running) and not cancelled:
                 while state.todo and busy() < runner.capacity:
                     launch(state.pop_next())
