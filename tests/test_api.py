@@ -21,7 +21,7 @@ from api.config import Settings
 from api.testing import prepare_cache, start_server
 from kafo_tuner import PRESETS, Device, KneeTrajectory, SolveSettings, Subject
 from kafo_tuner.study.results_store import ResultStore, engine_version, request_key
-from kafo_tuner.study.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES
+from kafo_tuner.study.sweep import DEFAULT_PATTERN, MAX_SETTINGS, MESHES, planned_predictions
 
 try:
     from kafo_tuner import predict  # noqa: F401
@@ -173,10 +173,10 @@ def test_submit_list_and_cancel_a_queued_job(api_only):
     r = api_only.post("/v1/sweeps", json={"subject": SCI, "grid": {"k_a": [20, 30]}})
     assert r.status_code == 202
     created = r.json()
-    # without settings: the clinician preset, several starts: the baseline and 2 settings, the locked knee twice
-    # more (from a setting, and from the reference through dense_swing), and each setting once more (from its
-    # neighbour, from the locked knee)
-    assert created["status"] == "queued" and created["progress"] == {"done": 0, "total": 7, "current": None}
+    # without settings: the clinician preset, several starts, counted as the sweep plans them (the locked knee once
+    # more from a setting, each setting once more from its neighbour or the locked knee)
+    total = planned_predictions(2, restarts=True, mesh=PRESETS["clinician"]["mesh"])
+    assert created["status"] == "queued" and created["progress"] == {"done": 0, "total": total, "current": None}
     assert r.headers["location"] == created["url"] == f"/v1/sweeps/{created['id']}"
     status = api_only.get(created["url"]).json()
     assert status["request"]["grid"]["k_a"] == [20, 30] and status["result"] is None
