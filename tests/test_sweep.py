@@ -691,6 +691,12 @@ def test_the_locked_knees_fallback_route_runs_beside_the_settings_and_is_solved_
     extra = int(_another_optimum(base.starts[0], kept_base))
     assert [r.start for r in result.settings[0].starts].count(f"locked ({kept_base.start})") == extra
     assert [e.done for e in events if e.kind == "finished"] == list(range(1, len(runner.log) + 1))
+    # a sweep stopped before the locked knee's best was stored loses nothing: run again, the fallback is read back
+    store = ResultStore(tmp_path)
+    store.path(base.prediction_id).unlink()
+    recorder = _FirstSolveStopped({"k_a": -1.0})  # stops nothing, records what is solved
+    again = sweep(sci, Device(), {"k_a": [30]}, settings=RESTARTS.but(tolerance=2e-4), store=store, runner=recorder)
+    assert recorder.payloads == [] and sorted(r.start for r in again.baseline.starts) == sorted(starts)
 
 
 @pytest.mark.slow  # real solves in two worker processes: slow tier

@@ -25,7 +25,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 from .decision import (COMPONENTS, measure_intervals, overlapping, flexion_order, score_components,  # noqa: F401
                        score_interval, scored_components)
@@ -84,14 +84,15 @@ def _restart_payload(base_request: Mapping[str, Any], knee: dict[str, Any] | Non
 def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, base_request: Mapping[str, Any],
                   marker: str | None, key_of: Callable[..., str], store: ResultStore,
                   emit: Callable[[SweepEvent], None], stopping: Callable[[], bool], poll: float | None,
-                  done: int, early: Mapping[Any, str] | None = None) -> bool:
+                  done: int, early: Mapping[Any, str] | None = None, fallback: Sequence[str] = ()) -> bool:
     """Solve every prediction of ``outcomes`` again from ``restart_starts``; keep each one's best (stored).
 
     A knee setting's start from the locked knee waits until the locked knee's own starts are solved: it starts from
     the locked knee that is kept (``kept_locked_start``), which need not be the one the settings were first solved
     from. Replaces the entries of ``outcomes`` by the kept predictions, which carry ``extra["starts"]`` and
     ``extra["spread"]``. ``early``: the locked knee's fallback start already submitted beside the settings (future ->
-    start label), taken up here instead of solved again. Returns True if the sweep was stopped meanwhile.
+    start label), taken up here instead of solved again; ``fallback``: the labels of the locked knee's fallback starts
+    the sweep took (``needs_route_start``). Returns True if the sweep was stopped meanwhile.
     """
     from ..ocp.problem import finer_mesh  # the solver's modules load only where a sweep solves
 
@@ -106,8 +107,8 @@ def _run_restarts(outcomes: dict[str, tuple], state: _State, runner: Runner, bas
             continue  # read back as the best of its starts
         params = _LOCKED_PARAMS if plan is None else plan.parameters
         starts = restart_starts(label, params, warm_label or "reference", state.solved, finer)
-        if label == BASELINE_LABEL and route is not None:  # the fallback started beside the settings, if it was
-            starts += [route_start(route)] if route_start(route).label in (early or {}).values() else []
+        if label == BASELINE_LABEL and route is not None and route_start(route).label in fallback:
+            starts.append(route_start(route))  # taken by launch_fallback: solving beside the settings, or stored
         if label != BASELINE_LABEL:
             locked = [st for st in starts if st.label == BASELINE_LABEL]
             from_locked.append((label, locked[0] if locked else None))
@@ -433,6 +434,7 @@ def sweep(subject: Subject, device: Device | None = None,
             finish(plan, key, outcome, False, warm_label)
 
     early: dict[Any, str] = {}  # future -> start: the locked knee's fallback start, beside the settings
+    fallback: list[str] = []  # the locked knee's fallback start, when its first solve needs it
 
     def launch_fallback() -> None:
         """Start the locked knee's route start (``route_start``) when its first solve is no answer to compare
@@ -443,6 +445,7 @@ def sweep(subject: Subject, device: Device | None = None,
                 or store.get_prediction_dict(key_of(None, True)) or not needs_route_start(base[2]):
             return
         start = route_start(route)
+        fallback.append(start.label)  # solved now, or read back from the store by the restarts
         if store.get_prediction_dict(key_of(None, start=start.label)) is None:
             name = f"{BASELINE_LABEL} from {start.label}"
             emit(SweepEvent("started", done, total, name))
@@ -470,7 +473,7 @@ def sweep(subject: Subject, device: Device | None = None,
                 cancelled = stopping()
             if restarts and not cancelled:
                 cancelled = _run_restarts(outcomes, state, runner, base_request, marker, key_of, store, emit,
-                                          stopping, poll, done, early)
+                                          stopping, poll, done, early, fallback)
         else:
             cancelled = True
     finally:
