@@ -55,6 +55,26 @@ def test_library_is_compiled_once_and_then_loaded(library, sci_model, cache):
     assert again.path == library.path and not again.compiled_now
 
 
+def test_a_library_compiled_beside_is_loaded_not_compiled_again(sci_model, cache, monkeypatch):
+    """``compile_in_background``'s process compiles the library into the cache (as a subject's reference stage
+    runs); the solve after it loads that library, and nothing is left to start or clean up."""
+    from kafo_tuner.ocp.problem import NodeFunctions
+
+    monkeypatch.setenv(D.FLAGS_ENV, "-O0 -fno-ident")  # another key than the module's library: compiled anew
+    nodes = NodeFunctions(sci_model)
+    proc = D.compile_in_background(nodes)
+    assert proc is not None and proc.wait(timeout=900) == 0
+    lib = D.compiled_library(nodes)
+    assert lib is not None and not lib.compiled_now and lib.path.parent == cache / "compiled"
+    assert D.compile_in_background(nodes) is None
+    assert not list(lib.path.parent.glob("*.casadi"))  # the serialised function handed over is removed
+    rng = np.random.default_rng(5)
+    args = [0.2 * rng.normal(size=nodes.eval.size_in(i)) for i in range(nodes.eval.n_in())]
+    expected = np.concatenate([np.array(v).ravel(order="F") for v in nodes.eval(*args)])
+    z = np.concatenate([a.ravel(order="F") for a in args])
+    np.testing.assert_allclose(np.array(lib.y(z)).ravel(), expected, rtol=1e-12, atol=1e-9)
+
+
 def test_library_evaluates_the_node_function(library, sci_model):
     """The compiled node outputs equal the interpreted node function's at a random input."""
     from kafo_tuner.ocp.problem import NodeFunctions

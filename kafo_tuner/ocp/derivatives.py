@@ -19,15 +19,18 @@ CasADi's own.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import casadi as ca
 import numpy as np
@@ -85,45 +88,102 @@ def compile_flags() -> tuple[str, ...]:
     return node_cflags() or DEFAULT_FLAGS
 
 
+def _library_path(nodes: NodeFunctions, flags: tuple[str, ...]) -> Path:
+    """Where this model's library is cached: keyed on the serialised node function, CasADi's version, the flags
+    and ``GENERATOR_VERSION``, so another subject or device gets its own and a changed model never loads a stale one."""
+    key = hashlib.sha256("\n".join([nodes.eval.serialize(), ca.__version__, " ".join(flags),
+                                    GENERATOR_VERSION]).encode()).hexdigest()[:24]
+    return cache_dir() / f"node_{key}.so"
+
+
+@contextmanager
+def _compile_lock(lib: Path) -> Iterator[None]:
+    """Held while ``lib`` is checked for and compiled: a process that needs a library another one is compiling
+    waits for it instead of compiling it again (an advisory lock on a file beside it; released if that process dies)."""
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    with open(lib.with_suffix(".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _compile(eval_fn: ca.Function, lib: Path, cc: str, flags: tuple[str, ...]) -> str | None:
+    """Generate the node function, Jacobian and Hessian as C and compile them into ``lib``; None, or why it failed."""
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        gen = ca.CodeGenerator("kafo_node.c")
+        for fn in node_functions_sx(eval_fn):
+            gen.add(fn)
+        gen.generate(tmp + "/")
+        out = Path(tmp) / lib.name
+        try:
+            subprocess.run([cc, *flags, "-fPIC", "-shared", str(Path(tmp) / "kafo_node.c"), "-o", str(out), "-lm"],
+                           check=True, capture_output=True, text=True)
+        except (OSError, subprocess.CalledProcessError) as err:
+            return (getattr(err, "stderr", "") or str(err)).strip()[:200]
+        os.replace(out, lib)  # atomic: a process that does not take the lock sees the whole library or none
+    return None
+
+
 def compiled_library(nodes: NodeFunctions, flags: tuple[str, ...] | None = None,
                      log: Callable[[str], None] = lambda s: None) -> NodeLibrary | None:
-    """Load, or generate and compile once, the node derivative library of this model; None without a C
-    compiler or when compiling fails (``log`` says why).
-
-    The cache key is the serialised node function, CasADi's version, the flags and ``GENERATOR_VERSION``,
-    so another subject or device gets its own library and a changed model never loads a stale one.
-    """
+    """Load, or generate and compile once, the node derivative library of this model (``_library_path``); None
+    without a C compiler or when compiling fails (``log`` says why). Waits for one ``compile_in_background`` began."""
     cc = compiler()
     if cc is None:
         return None
     flags = compile_flags() if flags is None else flags
-    key = hashlib.sha256("\n".join([nodes.eval.serialize(), ca.__version__, " ".join(flags),
-                                    GENERATOR_VERSION]).encode()).hexdigest()[:24]
-    lib = cache_dir() / f"node_{key}.so"
+    lib = _library_path(nodes, flags)
     compiled_now = False
     if not lib.exists():
-        log(f"solve: compiling this model's node derivatives with {cc} {' '.join(flags)} "
-            f"(once per subject and device, about 1.5 min at -O1; kept in {lib.parent})")
         t0 = time.perf_counter()
-        lib.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
-            gen = ca.CodeGenerator("kafo_node.c")
-            for fn in node_functions_sx(nodes.eval):
-                gen.add(fn)
-            gen.generate(tmp + "/")
-            out = Path(tmp) / lib.name
-            try:
-                subprocess.run([cc, *flags, "-fPIC", "-shared", str(Path(tmp) / "kafo_node.c"), "-o", str(out), "-lm"],
-                               check=True, capture_output=True, text=True)
-            except (OSError, subprocess.CalledProcessError) as err:  # the solve goes on with CasADi's derivatives
-                detail = getattr(err, "stderr", "") or str(err)
-                log(f"solve: compiling the node derivatives failed ({detail.strip()[:200]})")
-                return None
-            os.replace(out, lib)  # atomic: a concurrent process sees the whole library or none
-        log(f"solve: node derivatives compiled in {time.perf_counter() - t0:.0f} s")
-        compiled_now = True
+        with _compile_lock(lib):
+            if not lib.exists():
+                log(f"solve: compiling this model's node derivatives with {cc} {' '.join(flags)} "
+                    f"(once per subject and device, about 1 min at -O1; kept in {lib.parent})")
+                failed = _compile(nodes.eval, lib, cc, flags)
+                if failed is not None:  # the solve goes on with CasADi's derivatives
+                    log(f"solve: compiling the node derivatives failed ({failed})")
+                    return None
+                log(f"solve: node derivatives compiled in {time.perf_counter() - t0:.0f} s")
+                compiled_now = True
+            else:
+                log(f"solve: waited {time.perf_counter() - t0:.0f} s for the node derivatives compiled beside")
     return NodeLibrary(*(ca.external(name, str(lib)) for name in ("kafo_node_y", "kafo_node_jac", "kafo_node_hess")),
                        path=lib, compiled_now=compiled_now)
+
+
+def compile_in_background(nodes: NodeFunctions, log: Callable[[str], None] = lambda s: None) -> \
+        subprocess.Popen | None:
+    """Start compiling this model's library in another process (on another core) while this one does other work
+    (a subject's reference stage, which needs no compiled derivatives); the first solve that needs it waits for it
+    (``compiled_library``). None when it is cached already or there is no C compiler."""
+    cc = compiler()
+    flags = compile_flags()
+    if cc is None or _library_path(nodes, flags).exists():
+        return None
+    lib = _library_path(nodes, flags)
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=lib.parent, suffix=".casadi", delete=False) as handle:
+        handle.write(nodes.eval.serialize())
+    log(f"solve: compiling this model's node derivatives beside (with {cc} {' '.join(flags)})")
+    return subprocess.Popen([sys.executable, "-m", __name__, handle.name, str(lib), cc, *flags],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _compile_main(argv: list[str]) -> int:
+    """``python -m kafo_tuner.ocp.derivatives FUNCTION_FILE LIBRARY CC [FLAGS...]``: ``compile_in_background``'s
+    process; it removes the serialised function it was given."""
+    source, lib, cc, flags = Path(argv[0]), Path(argv[1]), argv[2], tuple(argv[3:])
+    try:
+        eval_fn = ca.Function.deserialize(source.read_text())
+    finally:
+        source.unlink(missing_ok=True)
+    with _compile_lock(lib):
+        if lib.exists():
+            return 0
+        return 0 if _compile(eval_fn, lib, cc, flags) is None else 1
 
 
 def _block_diagonal(stacked: ca.MX, block: ca.Sparsity, n: int) -> ca.MX:
@@ -237,3 +297,7 @@ def assembled_derivatives(ocp: CrutchOCP, lib: NodeLibrary) -> dict[str, ca.Func
         "hess_lag": ca.Function("nlp_hess_l", [xm, pm, lam_f, lam_g], [ca.triu(hess)],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
     }
+
+
+if __name__ == "__main__":
+    sys.exit(_compile_main(sys.argv[1:]))

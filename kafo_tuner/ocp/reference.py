@@ -166,12 +166,16 @@ def make_reference(model: CrutchModel, pattern: CrutchPattern, mesh_name: str = 
 
 
 def get_reference(model: CrutchModel, pattern: CrutchPattern, log: Callable[[str], None] = print,
-                  nodes: NodeFunctions | None = None, observed: ObservedGait | None = None) -> ReferenceCycle:
-    """Stored reference if there is one for this subject/device/pattern/observed gait, else compute and cache it."""
+                  nodes: NodeFunctions | None = None, observed: ObservedGait | None = None,
+                  before_computing: Callable[[], object] | None = None) -> ReferenceCycle:
+    """Stored reference if there is one for this subject/device/pattern/observed gait, else compute and cache it
+    (``before_computing`` is called first: work to start beside the reference stage)."""
     key = reference_key(model, pattern, REFERENCE_MESH, observed)
     for path in _stored_paths(key):
         if path.is_file():
             return ReferenceCycle.load(path)
+    if before_computing is not None:
+        before_computing()
     ref = make_reference(model, pattern, REFERENCE_MESH, log, nodes, observed)
     ref.save(_stored_paths(key)[1])
     return ref

@@ -14,6 +14,7 @@ import numpy as np
 from ..gait.knee import KneeSetting, PerLegKnee, describe_setting, is_locked_setting, knee_setting_from_dict
 from ..gait.measures import measures_between_nodes
 from ..model.crutch_model import CrutchModel, build_model
+from ..ocp.derivatives import compile_in_background
 from ..ocp.problem import (Bounds, GRF_SLICES, HIPS, KNEES, CrutchOCP, Guess, NodeFunctions, ProblemSpec, build_mesh,
                   default_bounds, rates_from_states)
 from ..ocp.mesh import Mesh, MeshFor, holds_crutch_stance, locked_start_mesh
@@ -284,7 +285,12 @@ def _problem(inputs: _Inputs, knee: KneeSetting, settings: SolveSettings) -> _Pr
     nodes = _nodes_for(model)
     observed = inputs.observed if inputs.observed is not None else default_observed(subject)
     form = inputs.formulation or DEFAULT_FORMULATION
-    ref = inputs.reference or get_reference(model, pat, log=inputs.log, nodes=nodes, observed=observed)
+
+    def compile_beside() -> None:  # the reference stage needs no compiled derivatives; the solves after it do
+        if settings.derivatives == "compiled":
+            compile_in_background(nodes, inputs.log)
+    ref = inputs.reference or get_reference(model, pat, log=inputs.log, nodes=nodes, observed=observed,
+                                            before_computing=compile_beside)
     targets = gait_targets(model, pat, observed)
     ref_mesh = build_mesh(pat, targets.cycle_s, None, ref.mesh)
     phase_tol = phase_tolerance(form.timing_tolerance)
