@@ -160,10 +160,12 @@ def compile_in_background(nodes: NodeFunctions, log: Callable[[str], None] = lam
     (a subject's reference stage, which needs no compiled derivatives); the first solve that needs it waits for it
     (``compiled_library``). None when it is cached already or there is no C compiler."""
     cc = compiler()
-    flags = compile_flags()
-    if cc is None or _library_path(nodes, flags).exists():
+    if cc is None:
         return None
+    flags = compile_flags()
     lib = _library_path(nodes, flags)
+    if lib.exists():
+        return None
     lib.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=lib.parent, suffix=".casadi", delete=False) as handle:
         handle.write(nodes.eval.serialize())
