@@ -88,10 +88,10 @@ def compile_flags() -> tuple[str, ...]:
     return node_cflags() or DEFAULT_FLAGS
 
 
-def _library_path(nodes: NodeFunctions, flags: tuple[str, ...]) -> Path:
+def _library_path(serialised: str, flags: tuple[str, ...]) -> Path:
     """Where this model's library is cached: keyed on the serialised node function, CasADi's version, the flags
     and ``GENERATOR_VERSION``, so another subject or device gets its own and a changed model never loads a stale one."""
-    key = hashlib.sha256("\n".join([nodes.eval.serialize(), ca.__version__, " ".join(flags),
+    key = hashlib.sha256("\n".join([serialised, ca.__version__, " ".join(flags),
                                     GENERATOR_VERSION]).encode()).hexdigest()[:24]
     return cache_dir() / f"node_{key}.so"
 
@@ -134,7 +134,7 @@ def compiled_library(nodes: NodeFunctions, flags: tuple[str, ...] | None = None,
     if cc is None:
         return None
     flags = compile_flags() if flags is None else flags
-    lib = _library_path(nodes, flags)
+    lib = _library_path(nodes.eval.serialize(), flags)
     compiled_now = False
     if not lib.exists():
         t0 = time.perf_counter()
@@ -163,12 +163,13 @@ def compile_in_background(nodes: NodeFunctions, log: Callable[[str], None] = lam
     if cc is None:
         return None
     flags = compile_flags()
-    lib = _library_path(nodes, flags)
+    serialised = nodes.eval.serialize()
+    lib = _library_path(serialised, flags)
     if lib.exists():
         return None
     lib.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=lib.parent, suffix=".casadi", delete=False) as handle:
-        handle.write(nodes.eval.serialize())
+        handle.write(serialised)
     log(f"solve: compiling this model's node derivatives beside (with {cc} {' '.join(flags)})")
     return subprocess.Popen([sys.executable, "-m", __name__, handle.name, str(lib), cc, *flags],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
